@@ -1,0 +1,72 @@
+"""Error types shared by every stage; the CLI maps them to messages and exit codes.
+
+Exit codes (documented in docs/errors.md):
+  2  SpecError    - the input is invalid (file, YAML, schema, physical sense).
+  3  DesignError  - the input is valid but no trustworthy design exists for it
+                    (infeasible gain, solver failure, unstable model, NaN in a result).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One thing wrong with the input, located as precisely as we can.
+
+    ``path`` is the dotted key path (``vehicle.mass_kg``, ``design.maneuvers[2].type``),
+    empty for problems with the file as a whole; ``line`` is 1-based.
+    """
+
+    message: str
+    path: str = ""
+    file: str | None = None
+    line: int | None = None
+    column: int | None = None
+
+    def format(self) -> str:
+        where = ""
+        if self.file is not None:
+            where = self.file
+            if self.line is not None:
+                where += f":{self.line}"
+                if self.column is not None:
+                    where += f":{self.column}"
+            where += ": "
+        key = f"{self.path}: " if self.path else ""
+        return f"error: {where}{key}{self.message}"
+
+
+class RolldesignError(Exception):
+    """Base class: an expected failure with a message meant for the user (no traceback)."""
+
+    exit_code = 2
+
+    def __init__(self, problems: list[Problem] | tuple[Problem, ...] | str):
+        if isinstance(problems, str):
+            problems = (Problem(problems),)
+        self.problems = tuple(problems)
+        super().__init__("\n".join(p.format() for p in self.problems))
+
+    def format(self) -> str:
+        return "\n".join(p.format() for p in self.problems)
+
+
+class SpecError(RolldesignError):
+    """The spec (or the file holding it) is invalid. Exit code 2."""
+
+    exit_code = 2
+
+
+class DesignError(RolldesignError):
+    """The spec is valid but a design stage cannot produce a trustworthy result. Exit code 3.
+
+    The message must name the stage and the grid point (``h=0.85 k=36000 c=5000``).
+    """
+
+    exit_code = 3
+
+    def __init__(self, stage: str, message: str, *, file: str | None = None):
+        self.stage = stage
+        super().__init__((Problem(f"[{stage}] {message}", file=file),))

@@ -1,0 +1,278 @@
+"""The spec schema: frozen, strict pydantic models, the first stage of the pipeline.
+
+``load_spec`` (in ``rolldesign.loader``) reads YAML safely, validates it against these models,
+runs the physical checks of ``rolldesign.checks`` and returns a ``Spec``; the core trusts it.
+
+Conventions: units are in the key names (``mass_kg``); every model forbids unknown keys; numbers
+are strict (``"1300"`` is not a number, ``true`` is not a number) and must be finite.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal, Union
+
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag
+
+SCHEMA_VERSION = 1
+
+# Cap on the estimator bank (p x q x d models). Checked before anything is allocated; the
+# generated header stores one 2x2 model per point, so this also bounds firmware RAM.
+MAX_BANK_SIZE = 4096
+# Cap on the number of values in one grid axis (a `{from, to, step}` range is expanded).
+MAX_AXIS_VALUES = 1000
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
+
+
+PosFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Fraction01 = Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)]
+
+
+# --------------------------------------------------------------------------- vehicle
+class Vehicle(_Model):
+    """Vehicle parameters (MMST paper Table 1/Table 2 notation in comments)."""
+
+    mass_kg: Annotated[float, Field(gt=0, le=100_000)]  # m
+    roll_inertia_kgm2: Annotated[float, Field(gt=0, le=1e6)]  # Jxx, about the CG
+    yaw_inertia_kgm2: Annotated[float, Field(gt=0, le=1e7)]  # Jzz
+    cg_to_front_axle_m: Annotated[float, Field(gt=0, le=20)]  # lv
+    cg_to_rear_axle_m: Annotated[float, Field(gt=0, le=20)]  # lh
+    track_width_m: Annotated[float, Field(gt=0, le=5)]  # T
+    cornering_stiffness_front_n_per_rad: Annotated[float, Field(gt=0, le=1e7)]  # Cv (axle)
+    cornering_stiffness_rear_n_per_rad: Annotated[float, Field(gt=0, le=1e7)]  # Ch (axle)
+    gravity_mps2: Annotated[float, Field(gt=0, le=30)] = 9.81  # g
+    steering_ratio: Annotated[float, Field(gt=0, le=100)]  # steering-wheel angle / road-wheel angle
+
+
+# --------------------------------------------------------------------------- uncertainty grid
+class AxisRange(_Model):
+    """An evenly spaced axis ``from, from+step, ..., to`` (``to`` must be reached exactly)."""
+
+    from_: Annotated[float, Field(alias="from")]
+    to: float
+    step: PosFloat
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False,
+                              populate_by_name=True)
+
+
+def _axis_tag(v: object) -> str:
+    return "range" if isinstance(v, dict) or isinstance(v, AxisRange) else "list"
+
+
+Axis = Annotated[
+    Union[
+        Annotated[tuple[float, ...], Tag("list")],
+        Annotated[AxisRange, Tag("range")],
+    ],
+    Discriminator(_axis_tag),
+]
+
+
+def axis_values(axis: tuple[float, ...] | AxisRange) -> tuple[float, ...]:
+    """Expand an axis to its values. Range points are rounded to 12 significant digits so that
+    ``0.5 + 7*0.05`` is ``0.85`` exactly as the user wrote it (deterministic artifacts)."""
+    if isinstance(axis, AxisRange):
+        n = round((axis.to - axis.from_) / axis.step)
+        return tuple(float(f"{axis.from_ + i * axis.step:.12g}") for i in range(n + 1))
+    return tuple(float(x) for x in axis)
+
+
+def axis_range_is_exact(axis: AxisRange) -> bool:
+    n = (axis.to - axis.from_) / axis.step
+    return n >= 0 and math.isclose(n, round(n), rel_tol=0, abs_tol=1e-9 * max(1.0, abs(n)))
+
+
+class Uncertainty(_Model):
+    """The uncertainty grid; the estimator bank is the cross product h x k x c (h fastest? no:
+    index = (i_h * q + i_k) * d + i_c, h slowest, documented in docs/header.md)."""
+
+    cg_height_m: Axis  # h, CG height above the roll axis (ground level)
+    roll_stiffness_nm_per_rad: Axis  # k
+    roll_damping_nms_per_rad: Axis  # c
+
+
+# --------------------------------------------------------------------------- limits
+class Limits(_Model):
+    max_speed_mps: Annotated[float, Field(gt=0, le=100)]
+    max_steering_wheel_angle_deg: Annotated[float, Field(gt=0, le=1080)]
+    # Steering-wheel rate limit used by `verify`'s adversarial search (issue 5).
+    max_steering_wheel_rate_degps: Annotated[float, Field(gt=0, le=5000)] = 1000.0
+    ltr_limit: Annotated[float, Field(gt=0, le=1)] = 1.0
+
+
+# --------------------------------------------------------------------------- controller
+class Controller(_Model):
+    """Switched proportional law (MMST paper eq. (11), (13)): u = K a_y while |a_y| > threshold."""
+
+    activation_threshold_mps2: NonNegFloat = 4.0
+    # How gains are signed in the artifacts. `physical`: u = K a_y with u > 0 braking the right
+    # wheels and B_u = [0, -T/(2 Jzz), 0, 0] (paper eq. (3)); stabilising gains are then >= 0.
+    # `paper`: the sign printed in the paper's table (14), K_paper = -K_physical.
+    gain_sign: Literal["physical", "paper"] = "physical"
+    # Actuator saturation |u| <= max_brake_force_n; null = unlimited (as in the paper).
+    max_brake_force_n: Annotated[float, Field(gt=0)] | None = None
+
+
+# --------------------------------------------------------------------------- estimator
+class InitialModel(_Model):
+    """Model selected before any excitation: the worst case (highest CG, the paper's choice),
+    or an explicit grid point by index into the bank."""
+
+    policy: Literal["worst_case", "index"] = "worst_case"
+    index: Annotated[int, Field(ge=0)] | None = None
+
+
+class Estimator(_Model):
+    """MMST estimator bank (paper eq. (7)-(10)), run by firmware at ``sample_time_s``."""
+
+    sample_time_s: Annotated[float, Field(gt=0, le=1)]
+    alpha: NonNegFloat = 0.2  # weight of the instantaneous error in J (9)
+    beta: NonNegFloat = 0.8  # weight of the accumulated error in J (9)
+    forgetting_factor_per_s: NonNegFloat = 0.0  # lambda in (9)
+    # (9) in the OCR does not show whether ||e|| is squared: J = alpha |e|^p + beta int e^{-l(t-s)} |e|^p
+    error_norm_power: Literal[1, 2] = 2
+    initial_model: InitialModel = InitialModel()
+    # Switching (10) refinements the paper leaves open (issue 5): a candidate replaces the current
+    # model only if J_candidate < J_current - hysteresis (absolute, cost units) and the current one
+    # has been held for min_dwell_time_s; costs within tie_tolerance of the minimum tie and the
+    # lowest index wins.
+    tie_tolerance: NonNegFloat = 0.0
+    hysteresis: NonNegFloat = 0.0
+    min_dwell_time_s: NonNegFloat = 0.0
+
+
+# --------------------------------------------------------------------------- maneuvers (issue 3)
+class _Maneuver(_Model):
+    start_time_s: NonNegFloat = 0.5
+
+
+class StepSteer(_Maneuver):
+    type: Literal["step_steer"]
+    ramp_time_s: NonNegFloat = 0.3
+
+
+class Sine(_Maneuver):
+    type: Literal["sine"]
+    frequency_hz: Annotated[float, Field(gt=0, le=10)] = 0.5
+    periods: Annotated[float, Field(gt=0, le=100)] = 1.0
+
+
+class Elk(_Maneuver):
+    """The paper's obstacle-avoidance (elk) profile; see docs/maneuvers.md for the reconstruction."""
+
+    type: Literal["elk"]
+    # Durations of the segments: rise to +A, hold, swing to -A, hold, return to 0.
+    rise_time_s: PosFloat = 0.5
+    hold_time_s: NonNegFloat = 0.5
+    swing_time_s: PosFloat = 1.0
+    return_time_s: PosFloat = 0.5
+
+
+class DoubleLaneChange(_Maneuver):
+    """ISO 3888-2-style double lane change steering (two opposite sine pairs)."""
+
+    type: Literal["double_lane_change"]
+    frequency_hz: Annotated[float, Field(gt=0, le=5)] = 0.5
+    gap_time_s: NonNegFloat = 1.0
+
+
+class Fishhook(_Maneuver):
+    """NHTSA fishhook: ramp to A at the rate, hold, counter-steer to -A at the rate, hold."""
+
+    type: Literal["fishhook"]
+    rate_degps: Annotated[float, Field(gt=0, le=5000)] = 720.0
+    dwell_time_s: NonNegFloat = 0.25
+    hold_time_s: NonNegFloat = 3.0
+
+
+class SineWithDwell(_Maneuver):
+    """FMVSS 126 / NHTSA sine with dwell: 0.7 Hz sine, 500 ms dwell at the second peak."""
+
+    type: Literal["sine_with_dwell"]
+    frequency_hz: Annotated[float, Field(gt=0, le=5)] = 0.7
+    dwell_time_s: NonNegFloat = 0.5
+
+
+class JTurn(_Maneuver):
+    """J-turn: ramp at the rate to A, hold."""
+
+    type: Literal["j_turn"]
+    rate_degps: Annotated[float, Field(gt=0, le=5000)] = 1000.0
+
+
+Maneuver = Annotated[
+    Union[StepSteer, Sine, Elk, DoubleLaneChange, Fishhook, SineWithDwell, JTurn],
+    Field(discriminator="type"),
+]
+
+
+# --------------------------------------------------------------------------- gain design (issue 3)
+class Bisection(_Model):
+    gain_max: Annotated[float, Field(gt=0, le=1e7)] = 5000.0  # top of the bracket, N per m/s^2
+    tolerance: Annotated[float, Field(gt=0)] = 0.5  # N per m/s^2, absolute
+
+
+class Design(_Model):
+    """The design set for the minimal proportional gains (MMST paper section 3.2, (12))."""
+
+    maneuvers: Annotated[tuple[str, ...], Field(min_length=1)]  # names from `maneuvers`
+    steering_fractions: Annotated[tuple[Fraction01, ...], Field(min_length=1)] = (1.0,)
+    speeds_mps: Annotated[tuple[PosFloat, ...], Field(min_length=1)]  # each <= limits.max_speed_mps
+    duration_s: Annotated[float, Field(gt=0, le=120)] = 10.0
+    time_step_s: Annotated[float, Field(gt=0, le=0.1)] = 0.001
+    # Paper eq. (4) is lost in the OCR; `braking`: m dv/dt = -|u| (engine balances drag and rolling
+    # resistance, the paper's stated assumption); `constant`: v frozen.
+    speed_dynamics: Literal["braking", "constant"] = "braking"
+    criterion: Literal["simulation", "certified"] = "simulation"
+    bisection: Bisection = Bisection()
+    on_infeasible: Literal["error", "emit"] = "error"
+
+
+# --------------------------------------------------------------------------- sliding mode (issue 4)
+class SlidingMode(_Model):
+    """LMI-based sliding-mode design (LMI paper eq. (7)-(16)). Filled in by the LMI issue."""
+
+    enabled: bool = False
+    # `pole_placement`: K from the poles (paper); `lmi`: joint synthesis in X, Y.
+    gain_method: Literal["pole_placement", "lmi"] = "pole_placement"
+    # Closed-loop poles as [re, im] pairs (complex pairs listed both ways), 1/s.
+    poles: tuple[tuple[float, float], ...] = ((-16.0, 2.0), (-16.0, -2.0), (-600.0, 2.0), (-600.0, -2.0))
+    decay_rate_per_s: NonNegFloat = 1.0
+    max_gain_norm: PosFloat | None = None
+    lmi_margin: PosFloat = 1e-6
+    p_objective: Literal["min_condition_number", "normalize_btpb"] = "min_condition_number"
+    # Control input the law is written for: the paper's yaw moment M, or the brake force u.
+    input: Literal["yaw_moment", "brake_force"] = "yaw_moment"
+    f_bar: NonNegFloat = 0.1
+    eps0: NonNegFloat = 0.2
+    boundary_layer: PosFloat = 0.05  # Delta
+    speeds_mps: tuple[PosFloat, ...] = ()  # design speeds; empty = design.speeds_mps
+    robust: bool = True
+
+
+# --------------------------------------------------------------------------- output
+class Output(_Model):
+    # Scalar type of the C tables. `float` (default): tables in flash at half the size, and what
+    # a Cortex-M4 FPU computes with; `double` for hosts or FPUs with double precision.
+    c_scalar: Literal["float", "double"] = "float"
+
+
+# --------------------------------------------------------------------------- top level
+class Spec(_Model):
+    schema_version: Literal[1]
+    name: Annotated[str, Field(min_length=1, max_length=48)]
+    description: Annotated[str, Field(max_length=2000)] = ""
+    vehicle: Vehicle
+    uncertainty: Uncertainty
+    limits: Limits
+    controller: Controller = Controller()
+    estimator: Estimator
+    maneuvers: dict[str, Maneuver] = Field(default_factory=dict)
+    design: Design | None = None
+    sliding_mode: SlidingMode = SlidingMode()
+    output: Output = Output()
