@@ -1,0 +1,245 @@
+"""The command line (the only module that talks to the terminal): typer commands parse
+arguments, call one library function each, and map RolldesignError to a message and exit code.
+
+Exit codes: 0 ok; 1 `check` found stale/missing artifacts (or `verify` found a violation);
+2 bad input (SpecError); 3 no trustworthy design (DesignError); 70 internal error (a bug).
+Heavy libraries are imported inside the commands that need them, so `--help` starts fast.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+from . import __version__
+from .errors import RolldesignError, SpecError
+
+CONTEXT = {"help_option_names": ["-h", "--help"]}
+
+app = typer.Typer(
+    name="rolldesign",
+    help=(
+        "Control-design compiler for rollover prevention by differential braking.\n\n"
+        "A YAML vehicle spec goes in; a C header and a JSON gain table come out under generated/.\n\n"
+        "Examples:\n\n"
+        "  rolldesign synth                       # every specs/*.yaml -> generated/\n\n"
+        "  rolldesign check                       # CI: are the committed artifacts up to date?\n\n"
+        "  rolldesign validate specs/my_car.yaml\n\n"
+        "  rolldesign init specs/my_car.yaml      # a commented example spec to edit"
+    ),
+    context_settings=CONTEXT,
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    rich_markup_mode=None,
+)
+
+
+class _State:
+    debug = False
+    quiet = False
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"rolldesign {__version__}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _main(
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version and exit."),
+    debug: bool = typer.Option(False, "--debug", help="Show tracebacks for errors."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="Print only errors."),
+) -> None:
+    _State.debug = debug
+    _State.quiet = quiet
+
+
+def _info(msg: str) -> None:
+    if not _State.quiet:
+        typer.echo(msg)
+
+
+def _fail(exc: RolldesignError) -> "typer.Exit":
+    typer.echo(exc.format(), err=True)
+    return typer.Exit(exc.exit_code)
+
+
+def _spec_paths(specs: Optional[List[Path]]) -> list[Path]:
+    if specs:
+        return list(specs)
+    found = sorted(Path("specs").glob("*.yaml"))
+    if not found:
+        raise SpecError("no SPEC given and no specs/*.yaml in the current directory")
+    return found
+
+
+def _run(fn):
+    """Run a command body, mapping expected errors to exit codes (no traceback unless --debug)."""
+    try:
+        return fn()
+    except RolldesignError as exc:
+        if _State.debug:
+            raise
+        raise _fail(exc)
+    except (typer.Exit, typer.Abort, KeyboardInterrupt):
+        raise
+    except Exception as exc:  # a bug: say so, briefly, unless --debug
+        if _State.debug:
+            raise
+        typer.echo(f"internal error: {type(exc).__name__}: {exc} (run with --debug for a traceback)", err=True)
+        raise typer.Exit(70)
+
+
+def _load_all(paths: list[Path]):
+    """Load every spec, reporting the problems of all of them at once."""
+    from .loader import load_spec
+
+    loaded, problems = [], []
+    for p in paths:
+        try:
+            loaded.append(load_spec(p))
+        except SpecError as exc:
+            problems.extend(exc.problems)
+    if problems:
+        raise SpecError(problems)
+    names = {}
+    for ls in loaded:
+        if ls.spec.name in names:
+            raise SpecError(
+                f"specs {names[ls.spec.name]} and {ls.source_name} both have name {ls.spec.name!r}: "
+                "their artifacts would overwrite each other"
+            )
+        names[ls.spec.name] = ls.source_name
+    return loaded
+
+
+def _build(paths: list[Path]) -> dict[str, str]:
+    from .design import design
+    from .emit import emit_all
+
+    files: dict[str, str] = {}
+    for ls in _load_all(paths):
+        d = design(ls.spec, source_name=ls.source_name)
+        files.update(emit_all(d))
+    return files
+
+
+@app.command(context_settings=CONTEXT)
+def synth(
+    specs: Optional[List[Path]] = typer.Argument(None, help="Spec files (default: every specs/*.yaml)."),
+    out: Path = typer.Option(Path("generated"), "--out", "-o", help="Output directory."),
+) -> None:
+    """Design the controllers and write N/N.h and N/N.json under --out for each spec N.
+
+    Nothing is written unless every spec validates and designs.
+
+    Examples:
+
+      rolldesign synth
+
+      rolldesign synth specs/mmst_table2.yaml --out build/generated
+    """
+
+    def body():
+        from .artifacts import write_artifacts
+
+        files = _build(_spec_paths(specs))
+        written = write_artifacts(files, out)
+        for rel in sorted(files):
+            state = "wrote" if (out / rel).resolve() in {w.resolve() for w in written} else "unchanged"
+            _info(f"{state} {out / rel}")
+
+    _run(body)
+
+
+@app.command(context_settings=CONTEXT)
+def check(
+    specs: Optional[List[Path]] = typer.Argument(None, help="Spec files (default: every specs/*.yaml)."),
+    out: Path = typer.Option(Path("generated"), "--out", "-o", help="Directory holding the committed artifacts."),
+    rtol: float = typer.Option(0.0, "--rtol", min=0.0, help="Relative tolerance for numbers (0: byte-exact)."),
+) -> None:
+    """Rebuild in memory and compare with the artifacts on disk (for CI).
+
+    Exit 0 if identical, 1 with a unified diff if stale or missing, 2 on bad input.
+
+    Examples:
+
+      rolldesign check
+
+      rolldesign check specs/mmst_table2.yaml --rtol 1e-6
+    """
+
+    def body():
+        from .artifacts import check_artifacts
+
+        paths = _spec_paths(specs)
+        files = _build(paths)
+        stale = check_artifacts(files, out, rtol=rtol)
+        if not stale:
+            _info(f"ok: {len(files)} artifacts under {out} are up to date")
+            return
+        for s in stale:
+            typer.echo(f"stale: {out / s.rel} ({s.reason})", err=True)
+            if s.diff:
+                typer.echo(s.diff, err=True)
+        cmd = "rolldesign synth " + " ".join(str(p) for p in paths) + (f" --out {out}" if str(out) != "generated" else "")
+        typer.echo(f"regenerate with: {cmd}", err=True)
+        raise typer.Exit(1)
+
+    _run(body)
+
+
+@app.command(context_settings=CONTEXT)
+def validate(
+    specs: List[Path] = typer.Argument(..., help="Spec files to validate."),
+) -> None:
+    """Validate specs: exit 0 if valid, else 2 with every problem listed.
+
+    Example:
+
+      rolldesign validate specs/mmst_table2.yaml specs/lmi_bus.yaml
+    """
+
+    def body():
+        for ls in _load_all(list(specs)):
+            _info(f"ok: {ls.source_name} ({ls.spec.name})")
+
+    _run(body)
+
+
+@app.command(context_settings=CONTEXT)
+def init(
+    path: Path = typer.Argument(..., help="Where to write the example spec."),
+    force: bool = typer.Option(False, "--force", help="Overwrite an existing file."),
+) -> None:
+    """Write a commented example spec to edit.
+
+    Example:
+
+      rolldesign init specs/my_car.yaml && rolldesign validate specs/my_car.yaml
+    """
+
+    def body():
+        from .artifacts import write_artifacts
+        from .loader import init_spec_text
+
+        if path.exists() and not force:
+            raise SpecError(f"{path}: already exists (use --force to overwrite)")
+        write_artifacts({path.name: init_spec_text()}, path.parent if str(path.parent) else Path("."))
+        _info(f"wrote {path}; edit it, then: rolldesign validate {path}")
+
+    _run(body)
+
+
+def main() -> None:
+    """Console-script entry point."""
+    try:
+        app(prog_name="rolldesign")
+    except SystemExit:
+        raise
+    sys.exit(0)

@@ -1,0 +1,20 @@
+"""Emitters (stage 6): a Design becomes deterministic text, ``{relative path: text}``.
+
+Nothing here writes files (artifacts.py does); the same Design always gives the same bytes.
+"""
+
+from __future__ import annotations
+
+from ..design import Design
+from .header import emit_header
+from .jsonout import emit_json
+
+
+def emit_all(d: Design) -> dict[str, str]:
+    """All artifacts of one spec, keyed by path relative to the output directory
+    (``N/N.h``, ``N/N.json``)."""
+    name = d.spec.name
+    return {
+        f"{name}/{name}.h": emit_header(d),
+        f"{name}/{name}.json": emit_json(d),
+    }

@@ -1,0 +1,176 @@
+"""JSON gain-table emitter: the same numbers as the C header, plus metadata and conventions.
+
+Sorted keys, 2-space indent, shortest round-trip floats (Python's repr), finite numbers only
+(``allow_nan=False``: a NaN reaching here is a bug upstream and raises).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Any
+
+import numpy as np
+
+from .. import __version__
+from ..design import Design
+from ..models import ROLL_STATE_NAMES, STATE_NAMES, STATE_UNITS
+from ..spec import SCHEMA_VERSION
+
+
+def gain_sign_factor(d: Design) -> float:
+    """+1 when artifacts carry physical gains, -1 for the paper's printed sign (table (14))."""
+    return 1.0 if d.spec.controller.gain_sign == "physical" else -1.0
+
+
+def _num(x: float) -> float:
+    x = float(x)
+    if not math.isfinite(x):
+        raise ValueError(f"non-finite number {x!r} in an artifact")
+    return x
+
+
+def _mat(a: np.ndarray) -> list:
+    return [[_num(v) for v in row] for row in np.asarray(a, dtype=np.float64)]
+
+
+def _vec(a: np.ndarray) -> list:
+    return [_num(v) for v in np.asarray(a, dtype=np.float64).ravel()]
+
+
+def _meta(d: Design) -> dict[str, Any]:
+    s = d.spec
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "tool": {"name": "rolldesign", "version": __version__},
+        "spec": {
+            "name": s.name,
+            "description": s.description,
+            "file": d.source_file,
+            "sha256": d.spec_sha256,
+            "sha256_of": "canonical sorted-key JSON of the validated spec, defaults filled in",
+        },
+        "conventions": {
+            "state": list(STATE_NAMES),
+            "state_units": list(STATE_UNITS),
+            "roll_plane_state": list(ROLL_STATE_NAMES),
+            "steering": "road-wheel angle delta > 0 steers left; a_y > 0 in a left turn",
+            "brake_force": "u > 0 brakes the right wheels; B_u = [0, -T/(2 Jzz), 0, 0]",
+            "gain_sign": s.controller.gain_sign,
+            "control_law": (
+                "u = K a_y while |a_y| > activation threshold, else 0 (physical K >= 0); "
+                "with gain_sign 'paper' the tables hold -K and u = -K_table a_y"
+            ),
+            "grid_order": "index = (i_h * q + i_k) * d + i_c (h slowest, c fastest)",
+            "matrix_layout": "row-major nested lists",
+        },
+        "units": {
+            "gain": "N per m/s^2",
+            "cg_height": "m",
+            "roll_stiffness": "N m/rad",
+            "roll_damping": "N m s/rad",
+            "sample_time": "s",
+            "speed": "m/s",
+        },
+    }
+
+
+def _vehicle(d: Design) -> dict[str, Any]:
+    return {k: _num(v) for k, v in d.spec.vehicle.model_dump().items()}
+
+
+def _grid(d: Design) -> dict[str, Any]:
+    from ..grid import grid_axes
+
+    hs, ks, cs = grid_axes(d.spec)
+    return {
+        "cg_height_m": _vec(hs),
+        "roll_stiffness_nm_per_rad": _vec(ks),
+        "roll_damping_nms_per_rad": _vec(cs),
+        "n_models": len(d.points),
+    }
+
+
+def _estimator(d: Design) -> dict[str, Any]:
+    b = d.bank
+    return {
+        "discretization": "zero-order hold: [Ad Bd; 0 1] = expm([A B; 0 0] Ts); x[n+1] = Ad x[n] + Bd a_y[n]",
+        "cost": "I[n] = decay I[n-1] + Ts |e[n]|^p; J[n] = alpha |e[n]|^p + beta I[n]; e = phi_meas - x[0]",
+        "sample_time_s": _num(b.sample_time_s),
+        "alpha": _num(b.alpha),
+        "beta": _num(b.beta),
+        "forgetting_factor_per_s": _num(b.forgetting_factor_per_s),
+        "decay_per_sample": _num(b.decay_per_sample),
+        "error_norm_power": int(b.error_norm_power),
+        "initial_index": int(b.initial_index),
+        "tie_tolerance": _num(b.tie_tolerance),
+        "hysteresis": _num(b.hysteresis),
+        "min_dwell_samples": int(b.min_dwell_samples),
+        "models": [
+            {
+                "index": m.point.index,
+                "cg_height_m": _num(m.point.params.h),
+                "roll_stiffness_nm_per_rad": _num(m.point.params.k),
+                "roll_damping_nms_per_rad": _num(m.point.params.c),
+                "a_continuous": _mat(m.a_c),
+                "b_continuous": _vec(m.b_c),
+                "ad": _mat(m.ad),
+                "bd": _vec(m.bd),
+            }
+            for m in b.models
+        ],
+    }
+
+
+def _gains(d: Design) -> dict[str, Any]:
+    g = d.gains
+    sgn = gain_sign_factor(d)
+    entries = []
+    for e in g.entries:
+        entries.append(
+            {
+                "index": e.point.index,
+                "cg_height_m": _num(e.point.params.h),
+                "roll_stiffness_nm_per_rad": _num(e.point.params.k),
+                "roll_damping_nms_per_rad": _num(e.point.params.c),
+                "gain": _num(sgn * e.gain),
+                "gain_physical": _num(e.gain),
+                "feasible": bool(e.feasible),
+                "peak_ltr_simulation": _num(e.peak_ltr),
+                "peak_ltr_certified": None if not math.isfinite(e.certified_peak_ltr) else _num(e.certified_peak_ltr),
+                "peak_ltr_uncontrolled": _num(e.peak_ltr_uncontrolled),
+                "binding_scenario": {
+                    "maneuver": e.binding.maneuver,
+                    "steering_fraction": _num(e.binding.fraction),
+                    "speed_mps": _num(e.binding.speed_mps),
+                    "t_peak_s": _num(e.t_peak_s),
+                },
+                "bisection_steps": int(e.bisection_steps),
+            }
+        )
+    return {
+        "criterion": g.criterion,
+        "activation_threshold_mps2": _num(g.activation_threshold_mps2),
+        "ltr_limit": _num(d.spec.limits.ltr_limit),
+        "peak_ltr_certified_null_means": "the always-active linear loop is unstable at some design speed",
+        "warnings": list(g.warnings),
+        "entries": entries,
+    }
+
+
+def build_json(d: Design) -> dict[str, Any]:
+    out = _meta(d)
+    out["vehicle"] = _vehicle(d)
+    out["grid"] = _grid(d)
+    out["estimator"] = _estimator(d)
+    if d.gains is not None:
+        out["gains"] = _gains(d)
+    if d.sliding is not None:
+        from .sliding import sliding_json
+
+        out["sliding_mode"] = sliding_json(d)
+    return out
+
+
+def emit_json(d: Design) -> str:
+    return json.dumps(build_json(d), sort_keys=True, indent=2, allow_nan=False, ensure_ascii=True) + "\n"

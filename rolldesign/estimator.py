@@ -1,0 +1,181 @@
+"""The MMST estimator bank (stage 3): one discretized roll-plane model per grid point, the
+multiple-model switching cost (9) and the switching rule (10), as firmware runs them.
+
+Discretization (documented in the header): each roll-plane model (paper eq. (7)) is
+zero-order-hold discretized at the firmware sample time Ts,
+
+    x_{n+1} = Ad x_n + Bd a_y[n],   [Ad Bd; 0 1] = expm([A B; 0 0] Ts),   phi_model[n] = x_n[0],
+
+which is exact when a_y is held over each sample (it is: the sensor is sampled).
+
+Cost (9) in discrete time, per model i, with e = phi_measured - phi_model (8):
+
+    I_i[n] = exp(-lambda Ts) I_i[n-1] + Ts |e_i[n]|^p        (rectangle rule for the integral)
+    J_i[n] = alpha |e_i[n]|^p + beta I_i[n]
+
+p (``estimator.error_norm_power``) is 1 or 2: the OCR of (9) does not show whether the norm is
+squared. Switching (10): sigma[n] = argmin_i J_i[n], refined by three spec keys the paper leaves
+open: costs within ``tie_tolerance`` of the minimum tie and the lowest index wins; the candidate
+replaces the current model only if J_cand < J_current - ``hysteresis`` and the current model has
+been held at least ``min_dwell_time_s``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from .errors import DesignError
+from .grid import GridPoint, worst_case_index
+from .models import VehicleParams, roll_plane
+from .spec import Spec
+
+
+@dataclass(frozen=True)
+class BankModel:
+    """One identification model. a_c (2, 2) 1/s, b_c (2, 1); ad (2, 2), bd (2, 1) per sample."""
+
+    point: GridPoint
+    a_c: np.ndarray
+    b_c: np.ndarray
+    ad: np.ndarray
+    bd: np.ndarray
+
+
+@dataclass(frozen=True)
+class EstimatorBank:
+    """The bank and the constants firmware needs to run (9) and (10)."""
+
+    models: tuple[BankModel, ...]
+    sample_time_s: float
+    alpha: float
+    beta: float
+    forgetting_factor_per_s: float
+    decay_per_sample: float  # exp(-lambda Ts)
+    error_norm_power: int
+    initial_index: int
+    tie_tolerance: float
+    hysteresis: float
+    min_dwell_samples: int
+
+
+def zoh(a: np.ndarray, b: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order-hold discretization via the block matrix exponential.
+
+    a : (n, n), b : (n, m), ts in s. Returns ad (n, n), bd (n, m).
+    """
+    n, m = b.shape
+    blk = np.zeros((n + m, n + m))
+    blk[:n, :n] = a
+    blk[:n, n:] = b
+    e = scipy.linalg.expm(blk * ts)
+    return e[:n, :n].copy(), e[:n, n:].copy()
+
+
+def synthesize_bank(spec: Spec, veh: VehicleParams, points: tuple[GridPoint, ...]) -> EstimatorBank:
+    """Build the estimator bank for every grid point (paper eq. (7)), discretized at
+    ``estimator.sample_time_s``. Raises DesignError if a discrete model is unstable (cannot
+    happen for k > m g h and c > 0, which validation guarantees; checked, not trusted)."""
+    est = spec.estimator
+    ts = est.sample_time_s
+    models = []
+    for pt in points:
+        a, b = roll_plane(veh, pt.params)
+        ad, bd = zoh(a, b, ts)
+        if not (np.all(np.isfinite(ad)) and np.all(np.isfinite(bd))):
+            raise DesignError("estimator", f"grid point {pt.label}: non-finite discretized model")
+        rho = float(np.max(np.abs(np.linalg.eigvals(ad))))
+        if rho > 1.0 + 1e-12:
+            raise DesignError(
+                "estimator",
+                f"grid point {pt.label}: discretized roll-plane model is unstable "
+                f"(spectral radius {rho:.6g} > 1); check roll stiffness and damping",
+            )
+        models.append(BankModel(point=pt, a_c=a, b_c=b, ad=ad, bd=bd))
+    if est.initial_model.policy == "worst_case":
+        init = worst_case_index(spec)
+    else:
+        init = int(est.initial_model.index)  # validated: < bank size
+    return EstimatorBank(
+        models=tuple(models),
+        sample_time_s=ts,
+        alpha=est.alpha,
+        beta=est.beta,
+        forgetting_factor_per_s=est.forgetting_factor_per_s,
+        decay_per_sample=math.exp(-est.forgetting_factor_per_s * ts),
+        error_norm_power=est.error_norm_power,
+        initial_index=init,
+        tie_tolerance=est.tie_tolerance,
+        hysteresis=est.hysteresis,
+        # A dwell of 0 s means "may switch every sample"; 1e-9 absorbs Ts-rounding (0.3/0.1).
+        min_dwell_samples=max(0, math.ceil(est.min_dwell_time_s / ts - 1e-9)),
+    )
+
+
+# --------------------------------------------------------------------------- running the bank
+@dataclass(frozen=True)
+class EstimatorTrace:
+    """The bank run over a record. Shapes: n samples, M models.
+
+    selected (n,) int: the model in force at sample n (after the switching decision of sample n);
+    phi_model (n, M), cost_j (n, M), cost_i (n, M).
+    """
+
+    selected: np.ndarray
+    phi_model: np.ndarray
+    cost_j: np.ndarray
+    cost_i: np.ndarray
+
+
+def switch_decision(j: np.ndarray, current: int, held_samples: int, bank: EstimatorBank) -> int:
+    """Switching rule (10) with tie tolerance, hysteresis and minimum dwell. ``j`` (M,) costs."""
+    jmin = float(np.min(j))
+    # Lowest index among the costs tied with the minimum.
+    cand = int(np.flatnonzero(j <= jmin + bank.tie_tolerance)[0])
+    if cand == current:
+        return current
+    if held_samples < bank.min_dwell_samples:
+        return current
+    if not (j[cand] < j[current] - bank.hysteresis):
+        return current
+    return cand
+
+
+def run_bank(bank: EstimatorBank, a_y: np.ndarray, phi_measured: np.ndarray, *, dtype=np.float64) -> EstimatorTrace:
+    """Run the bank on sampled measurements (reference implementation of what firmware runs).
+
+    a_y (n,) m/s^2 and phi_measured (n,) rad sampled at ``bank.sample_time_s``. At sample n the
+    error uses the model state predicted from samples < n (zero initial state, paper: straight
+    driving), then the costs and the switch are updated, then the models advance with a_y[n].
+    ``dtype=np.float32`` emulates a float firmware build (operation order as in the C runtime).
+    """
+    a_y = np.asarray(a_y, dtype=dtype)
+    phi_measured = np.asarray(phi_measured, dtype=dtype)
+    n = a_y.shape[0]
+    m = len(bank.models)
+    ad = np.array([bm.ad for bm in bank.models], dtype=dtype)  # (M, 2, 2)
+    bd = np.array([bm.bd[:, 0] for bm in bank.models], dtype=dtype)  # (M, 2)
+    x = np.zeros((m, 2), dtype=dtype)
+    cost_i = np.zeros(m, dtype=dtype)
+    decay, ts = dtype(bank.decay_per_sample), dtype(bank.sample_time_s)
+    alpha, beta = dtype(bank.alpha), dtype(bank.beta)
+    sel = np.empty(n, dtype=np.int64)
+    out_phi = np.empty((n, m), dtype=dtype)
+    out_j = np.empty((n, m), dtype=dtype)
+    out_i = np.empty((n, m), dtype=dtype)
+    current, held = bank.initial_index, 0
+    for s in range(n):
+        e = phi_measured[s] - x[:, 0]
+        ep = np.abs(e) if bank.error_norm_power == 1 else e * e
+        cost_i = decay * cost_i + ts * ep
+        j = alpha * ep + beta * cost_i
+        new = switch_decision(j, current, held, bank)
+        held = 0 if new != current else held + 1
+        current = new
+        sel[s] = current
+        out_phi[s], out_j[s], out_i[s] = x[:, 0], j, cost_i
+        x = np.einsum("mij,mj->mi", ad, x) + bd * a_y[s]
+    return EstimatorTrace(selected=sel, phi_model=out_phi, cost_j=out_j, cost_i=out_i)
