@@ -1,0 +1,60 @@
+"""Test helpers: load a bundled spec (optionally modified) and design it, cached per session.
+
+Designing the bundled specs runs the gain bisection and the LMI; the cache keeps the suite fast.
+"""
+
+from __future__ import annotations
+
+import copy
+import functools
+import json
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def spec_dict(name: str) -> dict:
+    return yaml.safe_load((ROOT / "specs" / f"{name}.yaml").read_text())
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def spec_text(name: str, *, overrides: dict | None = None, no_design: bool = False, no_sliding: bool = False) -> str:
+    d = spec_dict(name)
+    if overrides:
+        d = _merge(d, overrides)
+    if no_design:
+        d.pop("design", None)
+    if no_sliding:
+        d.pop("sliding_mode", None)
+    return yaml.safe_dump(d, sort_keys=False)
+
+
+@functools.lru_cache(maxsize=None)
+def _design_cached(name: str, overrides_json: str, no_design: bool, no_sliding: bool):
+    from rolldesign.design import design
+    from rolldesign.loader import load_spec_text
+
+    text = spec_text(name, overrides=json.loads(overrides_json), no_design=no_design, no_sliding=no_sliding)
+    ls = load_spec_text(text, f"specs/{name}.yaml")
+    return design(ls.spec, source_name=ls.source_name)
+
+
+def design_for(name: str, *, artifacts: bool = False, overrides: dict | None = None, no_design: bool = False, no_sliding: bool = False):
+    """The Design (or, with artifacts=True, the emitted files) of a bundled spec."""
+    d = _design_cached(name, json.dumps(overrides or {}, sort_keys=True), no_design, no_sliding)
+    if artifacts:
+        from rolldesign.emit import emit_all
+
+        return emit_all(d)
+    return d
