@@ -12,7 +12,8 @@ from __future__ import annotations
 import math
 from typing import Annotated, Literal, Union
 
-from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Discriminator, Field, Tag
+from pydantic_core import PydanticCustomError
 
 SCHEMA_VERSION = 1
 
@@ -30,6 +31,17 @@ class _Model(BaseModel):
 PosFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Fraction01 = Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)]
+
+
+def _exact_int(v: object) -> object:
+    # pydantic matches Literal[1, 2] by equality even in strict mode, so `true` and `2.0` would
+    # pass as 1 and 2; an integer choice must be written as an integer.
+    if type(v) is not int:
+        raise PydanticCustomError("int_type", "Input should be a valid integer")
+    return v
+
+
+ExactInt = BeforeValidator(_exact_int)
 
 
 # --------------------------------------------------------------------------- vehicle
@@ -88,8 +100,9 @@ def axis_range_is_exact(axis: AxisRange) -> bool:
 
 
 class Uncertainty(_Model):
-    """The uncertainty grid; the estimator bank is the cross product h x k x c (h fastest? no:
-    index = (i_h * q + i_k) * d + i_c, h slowest, documented in docs/header.md)."""
+    """The uncertainty grid (MMST paper section 3.1); the estimator bank is the cross product
+    h x k x c in the order index = (i_h * q + i_k) * d + i_c (h slowest, c fastest). Each axis is a
+    list of strictly increasing values or an exact ``{from, to, step}`` range (rolldesign.checks)."""
 
     cg_height_m: Axis  # h, CG height above the roll axis (ground level)
     roll_stiffness_nm_per_rad: Axis  # k
@@ -135,7 +148,7 @@ class Estimator(_Model):
     beta: NonNegFloat = 0.8  # weight of the accumulated error in J (9)
     forgetting_factor_per_s: NonNegFloat = 0.0  # lambda in (9)
     # (9) in the OCR does not show whether ||e|| is squared: J = alpha |e|^p + beta int e^{-l(t-s)} |e|^p
-    error_norm_power: Literal[1, 2] = 2
+    error_norm_power: Annotated[Literal[1, 2], ExactInt] = 2
     initial_model: InitialModel = InitialModel()
     # Switching (10) refinements the paper leaves open (issue 5): a candidate replaces the current
     # model only if J_candidate < J_current - hysteresis (absolute, cost units) and the current one
@@ -264,7 +277,7 @@ class Output(_Model):
 
 # --------------------------------------------------------------------------- top level
 class Spec(_Model):
-    schema_version: Literal[1]
+    schema_version: Annotated[Literal[1], ExactInt]
     name: Annotated[str, Field(min_length=1, max_length=48)]
     description: Annotated[str, Field(max_length=2000)] = ""
     vehicle: Vehicle

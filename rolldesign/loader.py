@@ -1,0 +1,656 @@
+"""Reading a spec (the first stage of the pipeline): file bytes -> safe YAML -> Python values with a
+key-path -> line map -> the pydantic schema of ``rolldesign.spec`` -> the physical checks of
+``rolldesign.checks`` -> a ``LoadedSpec`` the rest of the compiler trusts.
+
+Every input problem becomes a ``rolldesign.errors.Problem`` carrying the file, the line and the
+dotted key path, and all problems of a stage are raised together in one ``SpecError``. The stages
+are: the file itself (missing, too large, not UTF-8 text), YAML (syntax, duplicate keys, tags,
+alias expansion), the schema (types, ranges, unknown and missing keys) and physical sense. A
+later stage runs only when the earlier ones found nothing, because its messages would be noise
+about values that are already known to be wrong.
+
+The YAML is only *composed* (parsed into a node tree), never constructed: no tag can make PyYAML
+build a Python object, and aliases are expanded by our own walk, which counts nodes and stops.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import hashlib
+import os
+import re
+import types
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import yaml
+from pydantic import BaseModel, ValidationError
+
+from . import checks
+from .errors import Problem, SpecError
+from .spec import Spec
+
+# A spec is a few kB; the cap bounds what we read from a wrong path (a log file, /dev/zero).
+MAX_FILE_BYTES = 1 << 20
+# Nodes visited while expanding aliases. The largest sensible spec has a few thousand values
+# (a 1000-value axis written out); "billion laughs" (nested aliases multiplying at every level)
+# reaches the cap after 100,000 nodes, in milliseconds and bounded memory.
+MAX_NODES = 100_000
+# The schema is at most 4 levels deep (sliding_mode.poles[i][j]); libyaml stops at 1000 levels,
+# which would already be close to Python's recursion limit in our walk.
+MAX_DEPTH = 32
+
+_TAG_PREFIX = "tag:yaml.org,2002:"
+_STR, _INT, _FLOAT, _BOOL, _NULL = (_TAG_PREFIX + t for t in ("str", "int", "float", "bool", "null"))
+_MAP, _SEQ = _TAG_PREFIX + "map", _TAG_PREFIX + "seq"
+# No date field exists in the schema; an implicitly resolved date stays the text it was.
+_TIMESTAMP = _TAG_PREFIX + "timestamp"
+_MERGE = _TAG_PREFIX + "merge"
+
+_BaseLoader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+class _Loader(_BaseLoader):  # type: ignore[misc, valid-type]
+    """Safe loader used only to compose node trees (never to construct objects).
+
+    PyYAML resolves plain scalars by YAML 1.1 rules, under which ``1e-3`` and ``1.0e3`` are
+    *strings* (1.1 wants a dot and a signed exponent). Units in this schema invite exactly that
+    notation (``lmi_margin: 1e-6``), so YAML 1.2 exponent floats are resolved as floats too.
+    """
+
+
+_Loader.add_implicit_resolver(
+    _FLOAT,
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
+
+
+@dataclass(frozen=True)
+class LoadedSpec:
+    """A validated spec and where it came from.
+
+    Attributes
+    ----------
+    spec : Spec
+        The validated, physically checked spec.
+    source_name : str
+        The path as the user gave it (used in messages and recorded in the artifacts).
+    sha256 : str
+        Hex SHA-256 of the file's bytes (of the UTF-8 encoding for text input).
+    lines : Mapping[str, int]
+        Dotted key path (``vehicle.mass_kg``, ``design.maneuvers[0]``, ``maneuvers.step.type``)
+        -> 1-based line of the key (of the item, for sequence items). Read-only.
+    """
+
+    spec: Spec
+    source_name: str
+    sha256: str
+    lines: Mapping[str, int]
+
+
+# --------------------------------------------------------------------------- public API
+def load_spec(path: str | os.PathLike[str]) -> LoadedSpec:
+    """Read, validate and check the spec file at ``path``.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The spec file; kept as given (not resolved) for messages.
+
+    Returns
+    -------
+    LoadedSpec
+
+    Raises
+    ------
+    SpecError
+        With every problem of the first failing stage (file, YAML, schema, physical checks).
+    """
+    source = os.fspath(path)
+    p = Path(source)
+    if p.is_dir():
+        _fail(source, "is a directory, not a spec file")
+    try:
+        with p.open("rb") as f:
+            # Read one byte past the cap so "too large" needs no trust in stat() (pipes, /dev/zero).
+            data = f.read(MAX_FILE_BYTES + 1)
+    except FileNotFoundError:
+        _fail(source, "no such file")
+    except IsADirectoryError:
+        _fail(source, "is a directory, not a spec file")
+    except PermissionError:
+        _fail(source, "cannot read the file: permission denied")
+    except OSError as e:
+        _fail(source, f"cannot read the file: {e.strerror or e}")
+    return _load_bytes(data, source)
+
+
+def load_spec_text(text: str | bytes, source_name: str) -> LoadedSpec:
+    """Validate and check a spec given as text (or as the bytes of a file).
+
+    Parameters
+    ----------
+    text : str or bytes
+        The YAML document. ``bytes`` must be UTF-8; ``str`` is hashed as its UTF-8 encoding.
+    source_name : str
+        Name used in messages and recorded as ``LoadedSpec.source_name``.
+
+    Returns
+    -------
+    LoadedSpec
+
+    Raises
+    ------
+    SpecError
+        As ``load_spec``.
+    """
+    if isinstance(text, str):
+        try:
+            data = text.encode("utf-8")
+        except UnicodeEncodeError as e:
+            _fail(source_name, f"the text cannot be encoded as UTF-8 ({e.reason})")
+    else:
+        data = bytes(text)
+    return _load_bytes(data, source_name)
+
+
+def init_spec_text() -> str:
+    """The fully commented example spec that ``rolldesign init`` writes (``data/init_spec.yaml``)."""
+    return resources.files("rolldesign").joinpath("data", "init_spec.yaml").read_text(encoding="utf-8")
+
+
+# --------------------------------------------------------------------------- the stages
+def _fail(source: str, message: str, *, line: int | None = None, column: int | None = None) -> typing.NoReturn:
+    raise SpecError([Problem(message, file=source, line=line, column=column)])
+
+
+def _load_bytes(data: bytes, source: str) -> LoadedSpec:
+    sha256 = hashlib.sha256(data).hexdigest()
+    text = _decode(data, source)
+    root = _compose(text, source)
+    values, lines = _Builder(source).build(root)
+    spec = _validate(values, lines, source)
+    problems = [dataclasses.replace(p, file=source) for p in checks.physical_checks(spec, lines)]
+    if problems:
+        raise SpecError(_sorted(problems))
+    return LoadedSpec(spec=spec, source_name=source, sha256=sha256, lines=types.MappingProxyType(lines))
+
+
+def _decode(data: bytes, source: str) -> str:
+    if len(data) > MAX_FILE_BYTES:
+        _fail(source, f"the file is larger than {MAX_FILE_BYTES} bytes (1 MiB); a spec is a few kB: is this the right file?")
+    if b"\x00" in data:
+        # UTF-16/32 text also lands here; YAML allows it, but we read UTF-8 only.
+        _fail(source, "binary data (NUL bytes), not a YAML text file (if it is UTF-16 text, save it as UTF-8)")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = data[: e.start].count(b"\n") + 1
+        _fail(source, f"not UTF-8 text: invalid byte 0x{data[e.start]:02x}", line=line)
+    return text.removeprefix("\ufeff")
+
+
+def _compose(text: str, source: str) -> yaml.Node:
+    try:
+        root = yaml.compose(text, Loader=_Loader)
+    except yaml.MarkedYAMLError as e:
+        _fail(source, _syntax_message(e, text), line=_mark_line(e.problem_mark), column=_mark_column(e.problem_mark))
+    except yaml.reader.ReaderError as e:
+        # Control characters; ``position`` is a character index into ``text``.
+        pos = e.position
+        line = text.count("\n", 0, pos) + 1
+        column = pos - (text.rfind("\n", 0, pos) + 1) + 1
+        _fail(source, f"invalid YAML: unacceptable character #x{e.character:04x} (control characters are not allowed)",
+              line=line, column=column)
+    except yaml.YAMLError as e:  # pragma: no cover - every PyYAML error is one of the above
+        _fail(source, f"invalid YAML: {e}")
+    except RecursionError:  # pure-Python composer without libyaml on absurd nesting
+        _fail(source, "invalid YAML: nested too deeply")
+    if root is None:
+        _fail(source, "the file is empty (a spec is a mapping: schema_version, name, vehicle, ...; "
+                      "`rolldesign init` writes a commented example)")
+    if not isinstance(root, yaml.MappingNode) or root.tag != _MAP:
+        _fail(source, f"the top level must be a mapping of keys (schema_version, name, vehicle, ...), "
+                      f"got {_node_kind(root)}", line=_mark_line(root.start_mark))
+    return root
+
+
+def _syntax_message(e: yaml.MarkedYAMLError, text: str) -> str:
+    msg = f"YAML syntax error: {e.problem}"
+    if e.context:
+        where = ""
+        if e.context_mark is not None and (e.context_mark.line, e.context_mark.column) != (
+            getattr(e.problem_mark, "line", None), getattr(e.problem_mark, "column", None)
+        ):
+            where = f" at line {e.context_mark.line + 1}, column {e.context_mark.column + 1}"
+        msg += f" ({e.context}{where})"
+    mark = e.problem_mark
+    if mark is not None and 0 <= mark.index < len(text) and text[mark.index] == "\t":
+        msg += "; tabs cannot indent YAML, use spaces"
+    return msg
+
+
+def _mark_line(mark: yaml.Mark | None) -> int | None:
+    return None if mark is None else mark.line + 1
+
+
+def _mark_column(mark: yaml.Mark | None) -> int | None:
+    return None if mark is None else mark.column + 1
+
+
+def _node_kind(node: yaml.Node) -> str:
+    if isinstance(node, yaml.SequenceNode):
+        return "a list"
+    if isinstance(node, yaml.MappingNode):
+        return "a mapping"
+    return f"a scalar ({node.value[:40]!r})"
+
+
+def _show_tag(tag: str) -> str:
+    return "!!" + tag[len(_TAG_PREFIX):] if tag.startswith(_TAG_PREFIX) else tag
+
+
+def _join(path: str, key: str | int) -> str:
+    if isinstance(key, int):
+        return f"{path}[{key}]"
+    # Keys that read as identifiers join with a dot; anything else is quoted so paths stay
+    # unambiguous (a maneuver named "a.b" must not look like two keys).
+    seg = key if re.fullmatch(r"[A-Za-z_][A-Za-z0-9_\-]*", key) else f"[{key!r}]"
+    if not path:
+        return seg
+    return f"{path}{seg}" if seg.startswith("[") else f"{path}.{seg}"
+
+
+class _Builder:
+    """Walks a composed node tree into dicts, tuples and scalars, recording lines and problems."""
+
+    def __init__(self, source: str):
+        self.source = source
+        self.lines: dict[str, int] = {}
+        self.problems: list[Problem] = []
+        self.count = 0
+        self._scalars = _Loader("")  # a SafeConstructor, used only for its scalar converters
+
+    def build(self, root: yaml.MappingNode) -> tuple[dict, dict[str, int]]:
+        values = self._value(root, "", 0, set())
+        if self.problems:
+            raise SpecError(_sorted(self.problems))
+        return values, self.lines
+
+    def _problem(self, message: str, path: str, node: yaml.Node) -> None:
+        self.problems.append(Problem(message, path=path, file=self.source, line=node.start_mark.line + 1))
+
+    def _value(self, node: yaml.Node, path: str, depth: int, active: set[int]) -> object:
+        self.count += 1
+        if self.count > MAX_NODES:
+            # Stop at once: continuing an alias bomb is what we must not do.
+            raise SpecError([Problem(
+                f"the document expands to more than {MAX_NODES} values (after expanding aliases); "
+                f"a spec has at most a few thousand: are aliases nested to blow it up?",
+                path=path, file=self.source, line=node.start_mark.line + 1)])
+        if depth > MAX_DEPTH:
+            raise SpecError([Problem(f"nested more than {MAX_DEPTH} levels deep; the schema has at most 4",
+                                     path=path, file=self.source, line=node.start_mark.line + 1)])
+        if id(node) in active:
+            # An anchor used inside itself (`a: &x [*x]`): the expansion would never end.
+            raise SpecError([Problem("recursive alias: an anchor is used inside its own value",
+                                     path=path, file=self.source, line=node.start_mark.line + 1)])
+        if isinstance(node, yaml.ScalarNode):
+            return self._scalar(node, path)
+        active.add(id(node))
+        try:
+            if isinstance(node, yaml.SequenceNode):
+                if node.tag != _SEQ:
+                    self._bad_tag(node, path)
+                    return None
+                items = []
+                for i, item in enumerate(node.value):
+                    p = _join(path, i)
+                    self.lines.setdefault(p, item.start_mark.line + 1)
+                    items.append(self._value(item, p, depth + 1, active))
+                return tuple(items)
+            if node.tag != _MAP:
+                self._bad_tag(node, path)
+                return None
+            return self._mapping(node, path, depth, active)
+        finally:
+            active.discard(id(node))
+
+    def _mapping(self, node: yaml.MappingNode, path: str, depth: int, active: set[int]) -> dict:
+        out: dict[str, object] = {}
+        first_line: dict[str, int] = {}
+        for key_node, value_node in node.value:
+            key = self._key(key_node, path)
+            if key is None:
+                continue
+            line = key_node.start_mark.line + 1
+            p = _join(path, key)
+            if key in first_line:
+                self._problem(f"duplicate key {key!r} (first at line {first_line[key]}, again at line {line}); "
+                              f"each key may appear once", p, key_node)
+                continue
+            first_line[key] = line
+            # setdefault: through an alias the same path may be walked again; the first
+            # (outermost) occurrence is the one to point at.
+            self.lines.setdefault(p, line)
+            out[key] = self._value(value_node, p, depth + 1, active)
+        return out
+
+    def _key(self, node: yaml.Node, path: str) -> str | None:
+        if not isinstance(node, yaml.ScalarNode):
+            self._problem(f"keys must be plain strings, got {_node_kind(node)} as a key", path, node)
+            return None
+        if node.tag == _MERGE:
+            self._problem("merge keys ('<<') are not supported; write the keys out", path, node)
+            return None
+        if node.tag == _STR:
+            return node.value
+        if node.tag in (_INT, _FLOAT, _BOOL, _NULL, _TIMESTAMP):
+            value = self._scalar(node, path)
+            self._problem(f"keys must be strings, got {_show_typed(value)} as a key (from {node.value!r}); "
+                          f"quote it if it is meant as text: '{node.value}'", _join(path, node.value), node)
+            return None
+        self._bad_tag(node, path)
+        return None
+
+    def _scalar(self, node: yaml.ScalarNode, path: str) -> object:
+        tag = node.tag
+        if tag in (_STR, _TIMESTAMP):
+            return node.value
+        # The SafeConstructor's converters for the standard scalar tags only (they read
+        # node.value; nothing else of PyYAML's construction machinery is reached).
+        try:
+            if tag == _NULL:
+                return None
+            if tag == _BOOL:
+                return self._scalars.construct_yaml_bool(node)
+            if tag == _INT:
+                return self._scalars.construct_yaml_int(node)
+            if tag == _FLOAT:
+                return self._scalars.construct_yaml_float(node)
+        except (ValueError, yaml.YAMLError):
+            # An explicit tag on text that does not parse (`!!int abc`).
+            self._problem(f"{node.value!r} is not a valid {_show_tag(tag)}", path, node)
+            return None
+        self._bad_tag(node, path)
+        return None
+
+    def _bad_tag(self, node: yaml.Node, path: str) -> None:
+        self._problem(f"YAML tag {_show_tag(node.tag)!r} is not allowed (a spec holds plain mappings, lists, "
+                      f"strings, numbers, booleans and null; tags are never executed)", path, node)
+
+
+# --------------------------------------------------------------------------- schema errors
+def _validate(values: dict, lines: Mapping[str, int], source: str) -> Spec:
+    try:
+        return Spec.model_validate(values)
+    except ValidationError as exc:
+        problems = [_translate(err, values, lines, source) for err in exc.errors(include_url=False)
+                    if not _is_echo(err)]
+        raise SpecError(_sorted(problems)) from None
+
+
+def _is_echo(err: Mapping) -> bool:
+    """A length error that only echoes failed items (pydantic counts items *after* validation:
+    four poles with one bad item are "at least 4 items, not 0"); the item errors say it all."""
+    value = err.get("input")
+    ctx = err.get("ctx") or {}
+    if err["type"] == "too_short" and isinstance(value, tuple):
+        return len(value) >= ctx.get("min_length", 0)
+    if err["type"] == "too_long" and isinstance(value, tuple):
+        return len(value) <= ctx.get("max_length", len(value))
+    return False
+
+
+def _translate(err: Mapping, values: dict, lines: Mapping[str, int], source: str) -> Problem:
+    """One pydantic error -> one Problem with our key path, line and message."""
+    kind = err["type"]
+    raw = tuple(err["loc"])
+    segs = _clean_loc(raw, values, kind)
+    value = err.get("input")
+    ctx = err.get("ctx") or {}
+    message = _message(kind, raw, segs, value, ctx, err.get("msg", ""))
+    if kind in ("union_tag_invalid", "union_tag_not_found"):
+        # Point at the discriminator key (`maneuvers.step.type`), not at the whole mapping.
+        segs = segs + [ctx.get("discriminator", "'type'").strip("'")]
+    path = ""
+    for s in segs:
+        path = _join(path, s)
+    return Problem(message, path=path, file=source, line=checks.line_of(lines, path))
+
+
+def _clean_loc(loc: tuple, values: object, kind: str) -> list[str | int]:
+    """Drop pydantic's union tags (``list``/``range`` of an axis, ``elk`` of a maneuver) from a loc.
+
+    A segment is kept only if it is a key (index) of the value actually at that place in the
+    input, or the name of a missing key; anything else is a tag pydantic inserted. Following
+    the data is exact where a list of known tag names would guess.
+    """
+    out: list[str | int] = []
+    cur = values
+    for i, seg in enumerate(loc):
+        last = i == len(loc) - 1
+        if isinstance(cur, dict) and isinstance(seg, str) and seg in cur:
+            out.append(seg)
+            cur = cur[seg]
+        elif isinstance(cur, tuple) and isinstance(seg, int) and 0 <= seg < len(cur):
+            out.append(seg)
+            cur = cur[seg]
+        elif last and kind == "missing" and isinstance(cur, dict):
+            out.append(seg)
+        # (a missing item of a fixed-length tuple keeps the tuple's path: the message names it)
+        # else: a tag; stay on the same value
+    return out
+
+
+# -- the schema types, followed along a raw loc (tags included) to learn the allowed keys,
+#    literal values and discriminator tags at a place.
+def _unwrap(tp: object) -> object:
+    while typing.get_origin(tp) is typing.Annotated:
+        tp = typing.get_args(tp)[0]
+    return tp
+
+
+def _is_union(tp: object) -> bool:
+    return typing.get_origin(tp) in (typing.Union, types.UnionType)
+
+
+def _is_model(tp: object) -> bool:
+    return isinstance(tp, type) and issubclass(tp, BaseModel)
+
+
+def _member_tags(member: object) -> tuple[str, ...]:
+    if typing.get_origin(member) is typing.Annotated:
+        tags = tuple(m.tag for m in typing.get_args(member)[1:] if hasattr(m, "tag"))
+        if tags:
+            return tags
+    inner = _unwrap(member)
+    if _is_model(inner) and "type" in inner.model_fields:
+        tp = _unwrap(inner.model_fields["type"].annotation)
+        if typing.get_origin(tp) is typing.Literal:
+            return tuple(str(a) for a in typing.get_args(tp))
+    return ()
+
+
+def _step(tp: object, seg: str | int) -> object | None:
+    tp = _unwrap(tp)
+    if _is_union(tp):
+        members = [m for m in typing.get_args(tp) if m is not type(None)]
+        for m in members:
+            if seg in _member_tags(m):
+                return m  # the segment was this member's tag: consumed
+        return _step(members[0], seg) if len(members) == 1 else None
+    if _is_model(tp):
+        for name, field in tp.model_fields.items():
+            if seg in (name, field.alias):
+                return field.annotation
+        return None
+    origin = typing.get_origin(tp)
+    if origin is dict and isinstance(seg, str):
+        return typing.get_args(tp)[1]
+    if origin is tuple and isinstance(seg, int):
+        args = typing.get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return args[0]
+        return args[seg] if seg < len(args) else None
+    return None
+
+
+def _type_at(loc: tuple) -> object | None:
+    tp: object | None = Spec
+    for seg in loc:
+        tp = _step(tp, seg)
+        if tp is None:
+            return None
+    tp = _unwrap(tp)
+    if _is_union(tp):
+        members = [m for m in typing.get_args(tp) if m is not type(None)]
+        if len(members) == 1:
+            tp = _unwrap(members[0])
+    return tp
+
+
+def _allowed_keys(loc: tuple) -> list[str]:
+    tp = _type_at(loc)
+    if _is_model(tp):
+        return [field.alias or name for name, field in tp.model_fields.items()]
+    return []
+
+
+def _choices(values: typing.Iterable[object]) -> str:
+    return ", ".join(_show(v) for v in values)
+
+
+def _suggest(word: str, options: typing.Sequence[str]) -> str:
+    match = difflib.get_close_matches(word, options, n=1, cutoff=0.6)
+    return f" (did you mean {match[0]!r}?)" if match else ""
+
+
+# -- value rendering: YAML spelling, so the user recognises what they wrote.
+def _show(v: object) -> str:
+    if v is None:
+        return "null"
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return repr(v if len(v) <= 60 else v[:57] + "...")
+    if isinstance(v, (int, float)):
+        return repr(v)  # as written: 2.0 stays 2.0 (it matters for "must be an integer")
+    if isinstance(v, dict):
+        return "a mapping"
+    if isinstance(v, (tuple, list)):
+        return "a list"
+    return repr(v)  # pragma: no cover - the builder makes nothing else
+
+
+def _show_typed(v: object) -> str:
+    """A value with its YAML kind, for type errors: ``'abc' (a string)``, ``true (a boolean)``."""
+    if v is None:
+        return "null (an empty value)"
+    if isinstance(v, bool):
+        return f"{_show(v)} (a boolean)"
+    if isinstance(v, str):
+        return f"{_show(v)} (a string)"
+    if isinstance(v, int):
+        return f"{_show(v)} (an integer)"
+    if isinstance(v, float):
+        return f"{_show(v)} (a number)"
+    return _show(v)
+
+
+def _num(x: object) -> str:
+    """A number as the user would write it: ``100000`` not ``100000.0`` for a bound, ``inf``."""
+    if isinstance(x, float) and x.is_integer() and abs(x) < 1e15:
+        return str(int(x))
+    return repr(x) if isinstance(x, float) else str(x)
+
+
+_BOUNDS = {
+    "greater_than": (">", "gt"),
+    "greater_than_equal": (">=", "ge"),
+    "less_than": ("<", "lt"),
+    "less_than_equal": ("<=", "le"),
+}
+
+_TYPE_NAMES = {
+    "float_type": "a number",
+    "float_parsing": "a number",
+    "int_type": "an integer",
+    "int_parsing": "an integer",
+    "int_from_float": "an integer",
+    "bool_type": "true or false",
+    "bool_parsing": "true or false",
+    "string_type": "a string",
+    "tuple_type": "a list",
+    "list_type": "a list",
+    "dict_type": "a mapping",
+    "model_type": "a mapping",
+    "model_attributes_type": "a mapping",
+}
+
+
+def _message(kind: str, raw: tuple, segs: list, value: object, ctx: Mapping, fallback: str) -> str:
+    if kind in _BOUNDS:
+        op, key = _BOUNDS[kind]
+        return f"must be {op} {_num(ctx.get(key))}, got {_show(value)}"
+    if kind == "finite_number":
+        return f"must be finite, got {_show(value)}"
+    if kind == "missing":
+        if raw and isinstance(raw[-1], int):
+            # A fixed-length list (a [re, im] pole) with too few items.
+            return f"too few items: item [{raw[-1]}] is missing"
+        return "required key missing"
+    if kind == "extra_forbidden":
+        key = str(raw[-1])
+        allowed = _allowed_keys(raw[:-1])
+        hint = _suggest(key, allowed)
+        if not hint and allowed:
+            hint = f" (allowed here: {_choices(allowed)})"
+        return f"unknown key {key!r}{hint}"
+    if kind == "literal_error":
+        if segs == ["schema_version"]:
+            return f"unsupported schema version {_show(value)}; this rolldesign reads schema_version 1"
+        tp = _type_at(raw)
+        options = typing.get_args(tp) if typing.get_origin(tp) is typing.Literal else ()
+        if len(options) == 1:
+            return f"must be {_show(options[0])}, got {_show(value)}"
+        if options:
+            hint = _suggest(value, [str(o) for o in options]) if isinstance(value, str) else ""
+            return f"must be one of {_choices(options)}, got {_show(value)}{hint}"
+        return f"must be {ctx.get('expected', '?')}, got {_show(value)}"
+    if kind in ("union_tag_invalid", "union_tag_not_found"):
+        tp = _type_at(raw)
+        tags = [t for m in typing.get_args(tp) for t in _member_tags(m)] if _is_union(tp) else []
+        expected = _choices(tags) if tags else ctx.get("expected_tags", "?")
+        if kind == "union_tag_not_found":
+            return f"required key missing (one of {expected})"
+        tag = ctx.get("tag", "")
+        return f"must be one of {expected}, got {_show(tag)}{_suggest(tag, tags)}"
+    if kind == "tuple_type" and raw and raw[-1] == "list" and len(segs) == 2 and segs[0] == "uncertainty":
+        # The axis union sends everything that is not a mapping to its list branch.
+        return f"must be a list of values or a {{from, to, step}} range, got {_show_typed(value)}"
+    if kind in _TYPE_NAMES:
+        return f"must be {_TYPE_NAMES[kind]}, got {_show_typed(value)}"
+    if kind in ("too_short", "too_long"):
+        # The count the user wrote, not pydantic's count of items that validated.
+        got = len(value) if isinstance(value, (tuple, dict)) else ctx.get("actual_length")
+        if kind == "too_short":
+            n = ctx.get("min_length")
+            return f"must have at least {n} item{'s' if n != 1 else ''}, got {got}"
+        return f"must have at most {ctx.get('max_length')} items, got {got}"
+    if kind == "string_too_short":
+        n = ctx.get("min_length")
+        return "must not be empty" if n == 1 else f"must have at least {n} characters, got {len(str(value))}"
+    if kind == "string_too_long":
+        return f"must have at most {ctx.get('max_length')} characters, got {len(str(value))}"
+    return f"{fallback}, got {_show(value)}"
+
+
+def _sorted(problems: list[Problem]) -> list[Problem]:
+    # File order reads best; problems without a line (a missing top-level key) come first.
+    return sorted(problems, key=lambda p: (p.line is not None, p.line or 0))
