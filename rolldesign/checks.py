@@ -39,15 +39,16 @@ C_KEYWORDS = frozenset(
 # directions"). Every generated macro is ``NAME.upper() + "_" + SUFFIX``, so the name, upper-cased
 # and followed by "_X", must not match one of these (e.g. "lc" -> LC_N_MODELS, reserved by
 # <locale.h>; "sig" -> SIG_..., <signal.h>).
+# Prefixes the C library reserves for its own macros and that a vehicle name could plausibly
+# hit. <errno.h>'s E[A-Z0-9], <signal.h>'s SIG[A-Z] and <time.h>'s TIME_ are deliberately not
+# here: every generated macro carries a suffix (ESTATE_N_MODELS), so no real errno/signal macro
+# can collide, and rejecting names like 'estate' or 'sigma_car' would only annoy.
 _RESERVED_MACRO_PREFIXES = (
-    (re.compile(r"E[0-9A-Z]"), "<errno.h> reserves macros starting with E and a digit or an uppercase letter"),
     (re.compile(r"LC_[A-Z]"), "<locale.h> reserves macros starting with LC_"),
-    (re.compile(r"SIG_?[A-Z]"), "<signal.h> reserves macros starting with SIG or SIG_"),
     (re.compile(r"FE_[A-Z]"), "<fenv.h> reserves macros starting with FE_"),
     (re.compile(r"FP_[A-Z]"), "<math.h> reserves macros starting with FP_"),
     (re.compile(r"(PRI|SCN)X"), "<inttypes.h> reserves macros starting with PRIX and SCNX"),
     (re.compile(r"ATOMIC_[A-Z]"), "<stdatomic.h> reserves macros starting with ATOMIC_"),
-    (re.compile(r"TIME_[A-Z]"), "<time.h> reserves macros starting with TIME_"),
 )
 
 # Static roll stability is reported per (h, k) pair (c does not enter k > m g h); a grid of

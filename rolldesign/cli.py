@@ -107,14 +107,18 @@ def _load_all(paths: list[Path]):
             problems.extend(exc.problems)
     if problems:
         raise SpecError(problems)
-    names = {}
+    names: dict[str, tuple[str, str]] = {}
     for ls in loaded:
-        if ls.spec.name in names:
+        # Macros are upper-cased and object names lower-cased: 'Car' and 'car' would collide in
+        # one firmware image (and on case-insensitive file systems).
+        key = ls.spec.name.upper()
+        if key in names:
+            other_name, other_file = names[key]
             raise SpecError(
-                f"specs {names[ls.spec.name]} and {ls.source_name} both have name {ls.spec.name!r}: "
-                "their artifacts would overwrite each other"
+                f"specs {other_file} ({other_name!r}) and {ls.source_name} ({ls.spec.name!r}) have names "
+                "that collide once upper-cased: their artifacts and C symbols would overwrite each other"
             )
-        names[ls.spec.name] = ls.source_name
+        names[key] = (ls.spec.name, ls.source_name)
     return loaded
 
 

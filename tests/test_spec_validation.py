@@ -179,9 +179,9 @@ CASES = [
     ("reserved macro prefix", "name: testcar", "name: lc",
      ["error: specs/x.yaml:2: name: 'lc' makes macros like LC_N_MODELS, and <locale.h> reserves macros "
       "starting with LC_; choose another name (e.g. 'v_lc')"]),
-    ("reserved errno prefix", "name: testcar", "name: estate",
-     ["error: specs/x.yaml:2: name: 'estate' makes macros like ESTATE_N_MODELS, and <errno.h> reserves macros "
-      "starting with E and a digit or an uppercase letter; choose another name (e.g. 'v_estate')"]),
+    ("reserved locale prefix", "name: testcar", "name: lc_car",
+     ["error: specs/x.yaml:2: name: 'lc_car' makes macros like LC_CAR_N_MODELS, and <locale.h> reserves macros "
+      "starting with LC_; choose another name (e.g. 'v_lc_car')"]),
     # ---- grid (checks.py)
     ("non-increasing grid", "[36000]", "[37000, 36000]",
      ["error: specs/x.yaml:15: uncertainty.roll_stiffness_nm_per_rad[1]: values must be strictly increasing, "
