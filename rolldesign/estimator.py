@@ -144,38 +144,65 @@ def switch_decision(j: np.ndarray, current: int, held_samples: int, bank: Estima
     return cand
 
 
+class BankRunner:
+    """The bank stepped one sample at a time: what firmware does, and what a closed-loop
+    simulation with the estimator in the loop needs. (Mutable by design: it *is* the firmware's
+    state; ``run_bank`` wraps it for whole records.)
+
+    ``dtype=np.float32`` emulates a float firmware build (same operation order as the C runtime).
+    """
+
+    def __init__(self, bank: EstimatorBank, *, dtype=np.float64):
+        self.bank = bank
+        self.dtype = dtype
+        self._ad = np.array([bm.ad for bm in bank.models], dtype=dtype)  # (M, 2, 2)
+        self._bd = np.array([bm.bd[:, 0] for bm in bank.models], dtype=dtype)  # (M, 2)
+        self._decay, self._ts = dtype(bank.decay_per_sample), dtype(bank.sample_time_s)
+        self._alpha, self._beta = dtype(bank.alpha), dtype(bank.beta)
+        m = len(bank.models)
+        self.x = np.zeros((m, 2), dtype=dtype)
+        self.cost_i = np.zeros(m, dtype=dtype)
+        self.cost_j = np.zeros(m, dtype=dtype)
+        self.selected = bank.initial_index
+        self.held = 0
+
+    def step(self, a_y: float, phi_measured: float) -> int:
+        """One sample: error (8) against the predicted model outputs, costs (9), switching (10),
+        then advance every model with this sample's a_y. Returns the selected model index."""
+        dt = self.dtype
+        e = dt(phi_measured) - self.x[:, 0]
+        ep = np.abs(e) if self.bank.error_norm_power == 1 else e * e
+        self.cost_i = self._decay * self.cost_i + self._ts * ep
+        self.cost_j = self._alpha * ep + self._beta * self.cost_i
+        new = switch_decision(self.cost_j, self.selected, self.held, self.bank)
+        self.held = 0 if new != self.selected else self.held + 1
+        self.selected = new
+        ad, x = self._ad, self.x
+        ay = dt(a_y)
+        # Written out (not einsum) so float32 rounding follows the C runtime's order.
+        x0 = ad[:, 0, 0] * x[:, 0] + ad[:, 0, 1] * x[:, 1] + self._bd[:, 0] * ay
+        x1 = ad[:, 1, 0] * x[:, 0] + ad[:, 1, 1] * x[:, 1] + self._bd[:, 1] * ay
+        self.x = np.stack([x0, x1], axis=1)
+        return new
+
+
 def run_bank(bank: EstimatorBank, a_y: np.ndarray, phi_measured: np.ndarray, *, dtype=np.float64) -> EstimatorTrace:
     """Run the bank on sampled measurements (reference implementation of what firmware runs).
 
     a_y (n,) m/s^2 and phi_measured (n,) rad sampled at ``bank.sample_time_s``. At sample n the
     error uses the model state predicted from samples < n (zero initial state, paper: straight
     driving), then the costs and the switch are updated, then the models advance with a_y[n].
-    ``dtype=np.float32`` emulates a float firmware build (operation order as in the C runtime).
     """
-    a_y = np.asarray(a_y, dtype=dtype)
-    phi_measured = np.asarray(phi_measured, dtype=dtype)
-    n = a_y.shape[0]
-    m = len(bank.models)
-    ad = np.array([bm.ad for bm in bank.models], dtype=dtype)  # (M, 2, 2)
-    bd = np.array([bm.bd[:, 0] for bm in bank.models], dtype=dtype)  # (M, 2)
-    x = np.zeros((m, 2), dtype=dtype)
-    cost_i = np.zeros(m, dtype=dtype)
-    decay, ts = dtype(bank.decay_per_sample), dtype(bank.sample_time_s)
-    alpha, beta = dtype(bank.alpha), dtype(bank.beta)
+    a_y = np.asarray(a_y, dtype=np.float64)
+    phi_measured = np.asarray(phi_measured, dtype=np.float64)
+    n, m = a_y.shape[0], len(bank.models)
+    runner = BankRunner(bank, dtype=dtype)
     sel = np.empty(n, dtype=np.int64)
     out_phi = np.empty((n, m), dtype=dtype)
     out_j = np.empty((n, m), dtype=dtype)
     out_i = np.empty((n, m), dtype=dtype)
-    current, held = bank.initial_index, 0
     for s in range(n):
-        e = phi_measured[s] - x[:, 0]
-        ep = np.abs(e) if bank.error_norm_power == 1 else e * e
-        cost_i = decay * cost_i + ts * ep
-        j = alpha * ep + beta * cost_i
-        new = switch_decision(j, current, held, bank)
-        held = 0 if new != current else held + 1
-        current = new
-        sel[s] = current
-        out_phi[s], out_j[s], out_i[s] = x[:, 0], j, cost_i
-        x = np.einsum("mij,mj->mi", ad, x) + bd * a_y[s]
+        out_phi[s] = runner.x[:, 0]
+        sel[s] = runner.step(a_y[s], phi_measured[s])
+        out_j[s], out_i[s] = runner.cost_j, runner.cost_i
     return EstimatorTrace(selected=sel, phi_model=out_phi, cost_j=out_j, cost_i=out_i)
