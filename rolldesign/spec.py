@@ -160,59 +160,83 @@ class Estimator(_Model):
 
 
 # --------------------------------------------------------------------------- maneuvers (issue 3)
+# Steering-wheel angle profiles of the design set, evaluated by ``rolldesign.maneuvers``. The
+# amplitude A is not a maneuver parameter: it is ``fraction x limits.max_steering_wheel_angle_deg``
+# for each fraction of ``design.steering_fractions`` (the paper's delta_max, section 3.2). Every
+# profile starts at 0 deg, steers left (> 0) first, and is 0 before ``start_time_s``; the car is
+# symmetric, so the right-first mirror gives the same |LTR_d|. Sources and plots: docs/maneuvers.md.
 class _Maneuver(_Model):
-    start_time_s: NonNegFloat = 0.5
+    start_time_s: NonNegFloat = 0.5  # s, straight driving before the first steering motion
 
 
 class StepSteer(_Maneuver):
+    """Step steer (ISO 7401 step input): a linear ramp from 0 to A over ``ramp_time_s``, then
+    hold. ``ramp_time_s = 0`` is an ideal step. The paper's gain table (14) is reproduced with a
+    0.3 s ramp from t = 0 (specs/mmst_table2.yaml, docs/reproduction.md)."""
+
     type: Literal["step_steer"]
-    ramp_time_s: NonNegFloat = 0.3
+    ramp_time_s: NonNegFloat = 0.3  # s
 
 
 class Sine(_Maneuver):
+    """Sinusoidal steering (ISO 7401 sinusoidal input): A sin(2 pi f (t - start)) for
+    ``periods`` periods, then 0."""
+
     type: Literal["sine"]
     frequency_hz: Annotated[float, Field(gt=0, le=10)] = 0.5
     periods: Annotated[float, Field(gt=0, le=100)] = 1.0
 
 
 class Elk(_Maneuver):
-    """The paper's obstacle-avoidance (elk) profile; see docs/maneuvers.md for the reconstruction."""
+    """The paper's obstacle-avoidance (elk) profile (MMST paper section 4, Fig. 4: peak 90 deg
+    at the wheel). Fig. 4 is lost in the OCR; the reconstruction is a left-right-return
+    evasive steer: rise to +A, hold, swing to -A, hold (the same ``hold_time_s``), return to 0,
+    each transition a half-cosine (zero steering rate at its ends, peak rate pi/2 x mean rate),
+    the shape of an ISO 3888-2 (moose test) run driven by a person. See docs/maneuvers.md."""
 
     type: Literal["elk"]
-    # Durations of the segments: rise to +A, hold, swing to -A, hold, return to 0.
-    rise_time_s: PosFloat = 0.5
-    hold_time_s: NonNegFloat = 0.5
-    swing_time_s: PosFloat = 1.0
-    return_time_s: PosFloat = 0.5
+    rise_time_s: PosFloat = 0.5  # s, 0 -> +A
+    hold_time_s: NonNegFloat = 0.5  # s, at +A and again at -A
+    swing_time_s: PosFloat = 1.0  # s, +A -> -A
+    return_time_s: PosFloat = 0.5  # s, -A -> 0
 
 
 class DoubleLaneChange(_Maneuver):
-    """ISO 3888-2-style double lane change steering (two opposite sine pairs)."""
+    """ISO 3888-2-style double lane change steering: one full sine period at ``frequency_hz``
+    (left, then right: the first lane change), straight for ``gap_time_s`` in the other lane,
+    then the mirrored period (right, then left: back). ISO 3888-1/-2 define a cone track, not a
+    steering input; this open-loop steering is the usual stand-in for it in simulation."""
 
     type: Literal["double_lane_change"]
     frequency_hz: Annotated[float, Field(gt=0, le=5)] = 0.5
-    gap_time_s: NonNegFloat = 1.0
+    gap_time_s: NonNegFloat = 1.0  # s
 
 
 class Fishhook(_Maneuver):
-    """NHTSA fishhook: ramp to A at the rate, hold, counter-steer to -A at the rate, hold."""
+    """NHTSA fishhook (NCAP dynamic rollover test, "Fishhook 1a", 2003): ramp to +A at
+    ``rate_degps`` (720 deg/s), dwell ``dwell_time_s`` (250 ms), counter-steer to -A at the
+    same rate, hold ``hold_time_s`` (3 s), then return to 0 at the rate. NHTSA scales A as
+    6.5 x the angle giving 0.3 g in a slowly increasing steer; here A comes from the steering limit."""
 
     type: Literal["fishhook"]
     rate_degps: Annotated[float, Field(gt=0, le=5000)] = 720.0
-    dwell_time_s: NonNegFloat = 0.25
-    hold_time_s: NonNegFloat = 3.0
+    dwell_time_s: NonNegFloat = 0.25  # s, at +A
+    hold_time_s: NonNegFloat = 3.0  # s, at -A
 
 
 class SineWithDwell(_Maneuver):
-    """FMVSS 126 / NHTSA sine with dwell: 0.7 Hz sine, 500 ms dwell at the second peak."""
+    """FMVSS 126 (49 CFR 571.126, S7.9) sine with dwell: A sin(2 pi f (t - start)) at 0.7 Hz,
+    held for ``dwell_time_s`` (500 ms) at the second (negative) peak, then the last quarter
+    period back to 0. FMVSS 126 scales A from the 0.3 g angle (up to 6.5 x it or 270 deg)."""
 
     type: Literal["sine_with_dwell"]
     frequency_hz: Annotated[float, Field(gt=0, le=5)] = 0.7
-    dwell_time_s: NonNegFloat = 0.5
+    dwell_time_s: NonNegFloat = 0.5  # s
 
 
 class JTurn(_Maneuver):
-    """J-turn: ramp at the rate to A, hold."""
+    """J-turn (NHTSA rollover research maneuver): ramp to A at ``rate_degps`` (1000 deg/s), then
+    hold to the end of the run."""
 
     type: Literal["j_turn"]
     rate_degps: Annotated[float, Field(gt=0, le=5000)] = 1000.0
@@ -226,12 +250,19 @@ Maneuver = Annotated[
 
 # --------------------------------------------------------------------------- gain design (issue 3)
 class Bisection(_Model):
+    """Bisection on |K| per grid point (rolldesign.gains): K = 0 if the uncontrolled car holds,
+    else the bracket [0, gain_max] is halved until it is narrower than ``tolerance``; the top of
+    the final bracket (a gain that holds) is returned."""
+
     gain_max: Annotated[float, Field(gt=0, le=1e7)] = 5000.0  # top of the bracket, N per m/s^2
     tolerance: Annotated[float, Field(gt=0)] = 0.5  # N per m/s^2, absolute
 
 
 class Design(_Model):
-    """The design set for the minimal proportional gains (MMST paper section 3.2, (12))."""
+    """The design set for the minimal proportional gains (MMST paper section 3.2, (12)): every
+    maneuver of ``maneuvers`` at every fraction of ``limits.max_steering_wheel_angle_deg`` in
+    ``steering_fractions``, entered at every speed of ``speeds_mps``, must keep peak |LTR_d| <=
+    ``limits.ltr_limit``. Simulated by rolldesign.sim (RK4, fixed ``time_step_s``)."""
 
     maneuvers: Annotated[tuple[str, ...], Field(min_length=1)]  # names from `maneuvers`
     steering_fractions: Annotated[tuple[Fraction01, ...], Field(min_length=1)] = (1.0,)
@@ -241,9 +272,17 @@ class Design(_Model):
     # Paper eq. (4) is lost in the OCR; `braking`: m dv/dt = -|u| (engine balances drag and rolling
     # resistance, the paper's stated assumption); `constant`: v frozen.
     speed_dynamics: Literal["braking", "constant"] = "braking"
+    # `simulation`: the worst simulated peak over the design set (the paper's reading);
+    # `certified`: the always-active linear loop at each design speed frozen, whose peak over
+    # every |delta| <= delta_max is delta_max x the L1 norm of its impulse response to LTR_d.
+    # Both are reported for every gain.
     criterion: Literal["simulation", "certified"] = "simulation"
     bisection: Bisection = Bisection()
     on_infeasible: Literal["error", "emit"] = "error"
+    # A simulation may stop once the input is constant and a Lyapunov bound proves the rest of
+    # the run cannot raise the peak |LTR_d| by more than this (LTR units); the reported peak is
+    # then at most this much above the full-horizon one, never below. 0 = exact (still exits).
+    settle_tolerance: Annotated[float, Field(ge=0, le=0.01)] = 1e-4
 
 
 # --------------------------------------------------------------------------- sliding mode (issue 4)
