@@ -286,25 +286,72 @@ class Design(_Model):
 
 
 # --------------------------------------------------------------------------- sliding mode (issue 4)
+class LmiSolver(_Model):
+    """Clarabel settings for every LMI of the sliding-mode design (rolldesign.lmi), and the
+    acceptance rule of the numpy re-check that follows each solve."""
+
+    # Clarabel's own defaults are 1e-8; they are spelled out so that a solver upgrade cannot
+    # change the artifacts silently. Relative to the balanced problem, whose data is O(1..1e3).
+    tol_gap_abs: PosFloat = 1e-8
+    tol_gap_rel: PosFloat = 1e-8
+    tol_feas: PosFloat = 1e-8
+    max_iter: Annotated[int, Field(ge=1, le=10_000)] = 200
+    # A verified margin must reach this fraction of the design margin (lmi_margin, and the
+    # normalisation P >= I): the solver may miss a constraint by its feasibility tolerance, the
+    # certificate must still be strict with a stated margin.
+    verify_fraction: Fraction01 = 0.5
+
+
 class SlidingMode(_Model):
-    """LMI-based sliding-mode design (LMI paper eq. (7)-(16)). Filled in by the LMI issue."""
+    """LMI-based sliding-mode design (LMI paper eq. (7)-(16)); docs/sliding_mode.md.
+
+    Surface s = B^T P x; u = u_eq + u_n, u_eq = -(B^T P B)^-1 B^T P A x (9),
+    u_n = -(B^T P B)^-1 (||B^T P|| f_bar + eps0) sat(s / Delta); P > 0 with
+    P (A - B K) + (A - B K)^T P < 0 (14), or X = P^-1, Y = K X in (15).
+    """
 
     enabled: bool = False
-    # `pole_placement`: K from the poles (paper); `lmi`: joint synthesis in X, Y.
+    # `pole_placement`: K places `poles` (the paper), then P from (14) with K fixed.
+    # `lmi`: X, Y jointly from (15) with the decay rate and, if given, the gain bound.
     gain_method: Literal["pole_placement", "lmi"] = "pole_placement"
-    # Closed-loop poles as [re, im] pairs (complex pairs listed both ways), 1/s.
-    poles: tuple[tuple[float, float], ...] = ((-16.0, 2.0), (-16.0, -2.0), (-600.0, 2.0), (-600.0, -2.0))
+    # Closed-loop poles of A - B K as [re, im] pairs (complex pairs listed both ways), 1/s.
+    # The paper's choice, "after repeated testing".
+    # The set must be closed under conjugation (checked by the design: A - B K is real).
+    poles: Annotated[tuple[tuple[Annotated[float, Field(lt=0)], float], ...], Field(min_length=4, max_length=4)] = (
+        (-16.0, 2.0), (-16.0, -2.0), (-600.0, 2.0), (-600.0, -2.0))
+    # alpha in P A_cl + A_cl^T P + 2 alpha P <= -lmi_margin I: V = x^T P x decays at least as
+    # e^{-2 alpha t} in the sliding motion (both gain methods; 0 = the paper's bare (14)).
     decay_rate_per_s: NonNegFloat = 1.0
+    # `lmi` only: ||K||_2 <= max_gain_norm in the input's units per state unit (N m/rad or
+    # N/rad); enforced by the sufficient condition X >= nu I, ||Y|| <= max_gain_norm nu.
     max_gain_norm: PosFloat | None = None
-    lmi_margin: PosFloat = 1e-6
-    p_objective: Literal["min_condition_number", "normalize_btpb"] = "min_condition_number"
-    # Control input the law is written for: the paper's yaw moment M, or the brake force u.
+    # The strict inequalities as ">= margin": with P normalised to lambda_min(P) >= 1 in the
+    # balanced coordinates (the LMI is homogeneous in P), (14) is imposed as <= -lmi_margin I.
+    lmi_margin: PosFloat = 1e-3
+    # Which P among the feasible: the one of least condition number in the balanced coordinates
+    # (the paper gives none; docs/sliding_mode.md).
+    p_objective: Literal["min_condition_number"] = "min_condition_number"
+    # The scale of P, which sets the units of s and so the meaning of eps0 and Delta.
+    # `unit_surface`: ||B^T P|| = 1 (s is a unit-norm combination of the states; eps0 in 1/s
+    # times state units, Delta in state units; the law is the same for either `input`).
+    # `unit_btpb`: B^T P B = 1 (s' = u + ..., so eps0 is in input units, Delta in input units x s).
+    surface_normalization: Literal["unit_surface", "unit_btpb"] = "unit_surface"
+    # Control input the law is written for: the paper's yaw moment M (N m, B_M = [0, 1/Jzz, 0, 0]),
+    # or the brake force u (N, B_u = -(T/2) B_M). The simulator always applies u = -2 M / T.
     input: Literal["yaw_moment", "brake_force"] = "yaw_moment"
+    # Disturbance bound ||f|| <= f_bar in x' = A x + B u + f (state-derivative units).
     f_bar: NonNegFloat = 0.1
-    eps0: NonNegFloat = 0.2
-    boundary_layer: PosFloat = 0.05  # Delta
-    speeds_mps: tuple[PosFloat, ...] = ()  # design speeds; empty = design.speeds_mps
+    # Reaching margin: s s' <= -eps0 |s| outside the boundary layer (units of s per second).
+    eps0: PosFloat = 0.2
+    boundary_layer: PosFloat = 0.05  # Delta, units of s: sign(s) is replaced by sat(s / Delta)
+    # Design speeds, m/s; empty = design.speeds_mps (or limits.max_speed_mps without a design
+    # section). The robust design covers [min, max] of these.
+    speeds_mps: tuple[PosFloat, ...] = ()
+    # Firmware interpolation of the tables between design speeds (clamped at the ends).
+    speed_interpolation: Literal["linear_in_speed", "linear_in_inverse_speed"] = "linear_in_inverse_speed"
+    # Also design one P common to every grid point and the whole speed range (polytopic LMI).
     robust: bool = True
+    solver: LmiSolver = LmiSolver()
 
 
 # --------------------------------------------------------------------------- output

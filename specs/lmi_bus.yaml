@@ -15,8 +15,9 @@ vehicle:
   cornering_stiffness_front_n_per_rad: 90320
   cornering_stiffness_rear_n_per_rad: 180600
   gravity_mps2: 9.81
-  # Not given by the paper; 16 is a typical passenger-car ratio (a spec key, see docs/reproduction.md).
-  steering_ratio: 16
+  # Not given by the paper. 14.4 puts the uncontrolled RMS roll angle and LTR of its Table 1 on
+  # the paper's values (roll rate within 6 %); docs/reproduction.md, section "LMI paper, Table 1".
+  steering_ratio: 14.4
 uncertainty:
   cg_height_m: [0.36]
   roll_stiffness_nm_per_rad: [35086]
@@ -38,5 +39,24 @@ design:
   maneuvers: [step]
   speeds_mps: [40.0]
   duration_s: 3.0
+  # The paper's model is 3-DOF (no speed state): 144 km/h throughout, braking or not.
+  speed_dynamics: constant
 sliding_mode:
   enabled: true
+  # The paper: K by pole placement ("after repeated testing"), then P from the LMI (14).
+  gain_method: pole_placement
+  poles: [[-16, 2], [-16, -2], [-600, 2], [-600, -2]]
+  decay_rate_per_s: 1.0
+  lmi_margin: 1.0e-3
+  # The paper gives no objective and no scale for P; docs/sliding_mode.md.
+  p_objective: min_condition_number
+  surface_normalization: unit_surface
+  # "the control force of yaw moment" (the OCR of its B shows a 2 I_z denominator; see the docs).
+  input: yaw_moment
+  f_bar: 0.1
+  eps0: 0.2
+  boundary_layer: 0.05
+  # Scheduled over 72..144 km/h; the robust P covers the whole range.
+  speeds_mps: [20, 25, 30, 35, 40]
+  speed_interpolation: linear_in_inverse_speed
+  robust: true
