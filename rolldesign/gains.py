@@ -503,21 +503,25 @@ def _take(e: _Evaluation, sl: slice) -> _Evaluation:
 
 
 def _monotonicity_warnings(pt: GridPoint, samples, what: str, tol: float) -> list[str]:
-    """Warn where the sampled worst peak rises with |K|. Complete samples are compared by value;
-    an incomplete (failed) sample is only known to exceed the limit, so it contradicts
-    monotonicity only where a smaller gain held."""
-    out = []
+    """At most one warning per point where the sampled worst peak rises with |K|.
+
+    ``samples`` are (K, worst peak, holds, complete). Complete samples are compared by value;
+    an incomplete one (a run stopped at its first violation) is only known to exceed the limit,
+    so it contradicts monotonicity only where a smaller gain held.
+    """
     full = sorted({(k, v) for k, v, _, c in samples if c})
-    for (k1, v1), (k2, v2) in zip(full, full[1:]):
-        if k2 > k1 and v2 > v1 + tol:
-            out.append(f"{pt.label}: {what} peak |LTR_d| rises with |K| from {v1:.6f} at K={k1:g} to {v2:.6f} "
-                       f"at K={k2:g}; the bisection assumes it does not (check the gains around there)")
-    holds = [k for k, _, h, _ in samples if h]
-    for k, _, h, _ in samples:
-        if not h and holds and min(holds) < k:
-            out.append(f"{pt.label}: K={min(holds):g} holds but the larger K={k:g} does not ({what} peak "
-                       "|LTR_d| rises with |K|); the bisection assumes it does not")
-            break
+    rises = [(k1, v1, k2, v2) for (k1, v1), (k2, v2) in zip(full, full[1:]) if k2 > k1 and v2 > v1 + tol]
+    held = [k for k, _, h, _ in samples if h]
+    broken = [k for k, _, h, _ in samples if not h and held and min(held) < k]
+    out = []
+    if rises:
+        k1, v1, k2, v2 = max(rises, key=lambda r: r[3] - r[1])
+        out.append(f"{pt.label}: {what} peak |LTR_d| rises with |K| between {len(rises)} pair(s) of sampled "
+                   f"gains (most from {v1:.6f} at K={k1:g} to {v2:.6f} at K={k2:g}); the bisection assumes it "
+                   "does not, so the gain there may not be the smallest that holds")
+    if broken:
+        out.append(f"{pt.label}: K={min(held):g} holds but the larger K={min(broken):g} does not ({what} peak "
+                   "|LTR_d| rises with |K|); the bisection assumes it does not")
     return out
 
 

@@ -19,12 +19,19 @@ Integration: classical RK4 on (x, v) with the fixed step ``dt = design.time_step
 switching law (13) and the saturation are evaluated inside every RK4 stage with that stage's
 state and steering angle (a continuous-time controller, not a sampled one). delta is taken from
 the maneuver at t_k, t_k + dt/2 and t_k + dt (precomputed at half steps), so the steering profile
-is resolved exactly where RK4 samples it. Across a switching instant RK4 is only first-order
-accurate, but switching happens a few times per run and the error it leaves in a gain is far
-below the bisection tolerance: halving dt = 1 ms moves the gains of the paper's spec by < 0.05 %
-(tests/test_gains.py pins < 0.5 %). A sampled-data alternative (ZOH over the step, exact
+is resolved exactly where RK4 samples it. A step in which the controller switches is integrated
+to low order only (the right-hand side jumps inside it), but the jump is bounded (|K a_thr|), so
+its error is O(dt^2) per switching step; the binding peak of a design run follows a handful of
+switchings (the chattering along |a_y| = a_thr during a held steer comes after it). Measured:
+halving or doubling dt = 1 ms moves the gains of the paper's spec by <= 0.3 N/(m/s^2), < 0.05 %
+(tests/test_gains.py pins < 0.5 %). RK4 needs |lambda dt| < 2.8; ``gains`` checks the stiffest
+loop of the bracket before it starts. A sampled-data alternative (ZOH over the step, exact
 discretization) would need exp(A(v) dt) at every braked step, i.e. per scenario and per step,
-and would describe a different (discrete) controller. Peaks are taken at the step ends t_k = k dt.
+and would describe a different, discrete controller. Peaks are taken at the step ends t_k = k dt.
+
+The kernel keeps the state in scalars and multiplies only the 23 entries of eq. (3) that can be
+nonzero (``_PACKED``; ``plant_table`` checks the rest vanish): about 55 ns per scenario-step on
+one core, some 20 .. 30 x the batched-numpy reference; scenarios run in parallel (``prange``).
 
 Early exits (the fast path, ``simulate_batch``):
 

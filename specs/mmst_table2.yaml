@@ -35,17 +35,24 @@ estimator:
   error_norm_power: 2
   initial_model: {policy: worst_case}
 maneuvers:
+  # The design maneuver of table (14): 0 -> 90 deg at the wheel (5 deg at the road wheel) in 0.3 s,
+  # then held (docs/reproduction.md compares other ramps).
   step:
     type: step_steer
     start_time_s: 0.0
     ramp_time_s: 0.3
+  # The paper's evaluation maneuver (section 4, Fig. 4), reconstructed: docs/maneuvers.md. Not in
+  # the design set: at h = 0.85 its peak |LTR_d| has a floor near 1 with the 4 m/s^2 threshold.
   elk:
     type: elk
 design:
   maneuvers: [step]
   steering_fractions: [1.0]
+  # 124 km/h; the 40 m/s of the paper's text does not reproduce table (14).
   speeds_mps: [34.4]
   duration_s: 10.0
-  time_step_s: 0.001
+  time_step_s: 0.001  # RK4; 0.5 ms and 2 ms give the same gains to 0.05 %
+  # m dv/dt = -|u| (paper eq. (4) is lost; the engine balances rolling resistance and drag).
   speed_dynamics: braking
   criterion: simulation
+  bisection: {gain_max: 5000.0, tolerance: 0.5}

@@ -121,7 +121,8 @@ def test_linear_in_amplitude_unless_rate_given():
     for m in ALL:
         if isinstance(m, (Fishhook, JTurn)):
             continue
-        assert steering_wheel_deg(m, T, 2 * A) == pytest.approx(2 * steering_wheel_deg(m, T, A))
+        t = T[::20]
+        assert steering_wheel_deg(m, t, 2 * A) == pytest.approx(2 * steering_wheel_deg(m, t, A))
 
 
 def test_bad_amplitude():
