@@ -61,8 +61,8 @@ def test_header_compiles_and_matches_json(tmp_path, spec_name):
     assert int(kv["n_models"][0]) == js["grid"]["n_models"]
     assert int(kv["schema"][0]) == js["schema_version"]
     assert kv["sha"][0] == js["spec"]["sha256"]
-    assert float(kv["ts"][0]) == _f32(js["estimator"]["sample_time_s"])
-    assert float(kv["decay"][0]) == _f32(js["estimator"]["decay_per_sample"])
+    assert _f32(float(kv["ts"][0])) == _f32(js["estimator"]["sample_time_s"])
+    assert _f32(float(kv["decay"][0])) == _f32(js["estimator"]["decay_per_sample"])
     rows = [ln.split()[2:] for ln in out if ln.startswith("model")]
     assert len(rows) == js["grid"]["n_models"]
     for row, m in zip(rows, js["estimator"]["models"]):
@@ -99,3 +99,13 @@ def test_double_tables_compile(tmp_path):
     (tmp_path / "mmst_table2.h").write_text(h)
     (tmp_path / "t.c").write_text('#include "mmst_table2.h"\nint main(void) { return mmst_table2_bank_ad[0][0] > 0.0 ? 0 : 1; }\n')
     subprocess.run(["gcc", *CFLAGS, "-I", str(tmp_path), str(tmp_path / "t.c"), "-o", str(tmp_path / "t")], check=True, capture_output=True, text=True)
+
+
+@pytest.mark.parametrize("spec_name", ["mmst_table2", "lmi_bus"])
+def test_negative_macros_are_parenthesised(spec_name):
+    import re
+
+    files = design_for(spec_name, artifacts=True, overrides={"controller": {"gain_sign": "paper"}})
+    h = files[f"{spec_name}/{spec_name}.h"]
+    assert re.search(r"^#define \S+ -", h, re.M) is None
+    assert f"#define {spec_name.upper()}_GAIN_SIGN (-1)" in h

@@ -22,7 +22,7 @@ from .jsonout import gain_sign_factor
 
 @functools.lru_cache(maxsize=1)
 def _env() -> jinja2.Environment:
-    return jinja2.Environment(
+    env = jinja2.Environment(
         loader=jinja2.PackageLoader("rolldesign.emit", "templates"),
         undefined=jinja2.StrictUndefined,
         keep_trailing_newline=True,
@@ -30,6 +30,9 @@ def _env() -> jinja2.Environment:
         lstrip_blocks=True,
         autoescape=False,
     )
+    # Macro values that are negative numbers are parenthesised: `x-MACRO` must not become `x--1f`.
+    env.filters["paren"] = lambda text: f"({text})" if str(text).startswith("-") else str(text)
+    return env
 
 
 def _bank_context(d: Design, nm: Naming, scalar: str) -> dict:
