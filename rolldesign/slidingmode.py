@@ -23,13 +23,12 @@ multiplier that certifies P (Finsler's lemma); the law itself uses P and A alone
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from . import lmi
-from .closedloop import ClosedLoopResult, rms, simulate, uncontrolled
+from .closedloop import ClosedLoopResult, Controller, rms, simulate, uncontrolled
 from .errors import DesignError, Problem, SpecError
 from .grid import GridPoint, grid_points, worst_case_index
 from .models import RollParams, SingleTrack, VehicleParams, single_track, yaw_moment_input
@@ -459,7 +458,7 @@ def design_sliding_mode(spec: Spec, veh: VehicleParams, points: tuple[GridPoint,
     common = dict(scaling=scaling, margin=sm.lmi_margin, decay_rate=sm.decay_rate_per_s, settings=settings)
 
     def synthesize(a_list: list[np.ndarray], where: str) -> _Solved:
-        """K per matrix (placed) and P from (14), or one common K and P = X^-1 from (15)."""
+        """K per matrix: placed, then P from (14); or K_i = Y_i X^-1 and P = X^-1 from (15)."""
         if sm.gain_method == "pole_placement":
             ks = [place_poles(a, b, poles, where=where) for a in a_list]
             sol = lmi.solve_lyapunov([a - np.outer(b, k) for a, k in zip(a_list, ks)], where=where, **common)
@@ -568,7 +567,7 @@ def sliding_mode_command(design: SlidingModeDesign, c: SurfaceConstants, x: np.n
     return float(c.eq_row @ x) - c.switching_gain * min(max(s / design.boundary_layer, -1.0), 1.0)
 
 
-def sliding_mode_controller(design: SlidingModeDesign, table: SlidingModeTable, grid_index: int):
+def sliding_mode_controller(design: SlidingModeDesign, table: SlidingModeTable, grid_index: int) -> Controller:
     """A ``closedloop.Controller``: the sliding-mode law of ``table`` at ``grid_index`` (the
     estimator's selected model), scheduled on the measured speed by ``surface_at``, returning the
     brake force u = ``brake_force_per_input`` x command (u = -2 M / T for the yaw moment)."""
