@@ -33,7 +33,7 @@ import scipy.linalg
 from .errors import DesignError, SpecError
 from .grid import GridPoint
 from .models import RollParams, VehicleParams, single_track
-from .sim import (Batch, LoopSettings, PlantTable, SteeringInputs, plant_table, simulate_batch,
+from .sim import (MIN_SPEED_MPS, Batch, LoopSettings, PlantTable, SteeringInputs, plant_table, simulate_batch,
                   steering_inputs)
 
 __all__ = [
@@ -124,6 +124,10 @@ def design_scenarios(spec) -> tuple[tuple[Scenario, ...], SteeringInputs, np.nda
         Row of ``inputs`` of each scenario.
     """
     d = spec.design
+    for i, v in enumerate(d.speeds_mps):
+        if not v > MIN_SPEED_MPS:
+            raise SpecError(f"design.speeds_mps[{i}]: must exceed {MIN_SPEED_MPS:g} m/s (the single-track "
+                            f"model (3) is singular at standstill), got {v:g}")
     profiles, scenarios, input_of = [], [], []
     for i_m, name in enumerate(d.maneuvers):
         if name not in spec.maneuvers:
@@ -466,8 +470,6 @@ def _step_size_check(spec, veh: VehicleParams, points, speeds) -> list[str]:
     """Fail if the RK4 step cannot integrate the always-active loop at gain_max (the stiffest
     loop a candidate makes) at a design speed; warn if it is only marginally accurate there, or
     unstable at the braking floor MIN_SPEED_MPS (reached only when braking nearly stops the car)."""
-    from .sim import MIN_SPEED_MPS
-
     d = spec.design
     dt, gmax = d.time_step_s, d.bisection.gain_max
     out = []

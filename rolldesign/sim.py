@@ -348,9 +348,10 @@ class SimResult:
     Attributes
     ----------
     peak_ltr : float ndarray
-        Peak |LTR_d| over the step ends simulated (see ``simulate_batch`` for early exits).
+        Peak |LTR_d| over the step ends simulated (see ``simulate_batch`` for early exits); after
+        a settle exit, the larger of the sampled peak and the bound on the rest of the run.
     t_peak_s : float ndarray
-        Time of that peak, s.
+        Time of the largest sampled |LTR_d|, s.
     violated : bool ndarray
         peak_ltr > ltr_limit.
     aborted : bool ndarray
