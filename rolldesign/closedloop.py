@@ -128,11 +128,11 @@ def simulate(
         raise ValueError(f"duration and time step must be > 0, got {duration_s}, {time_step_s}")
     if not speed_mps > min_speed_mps:
         raise ValueError(f"initial speed {speed_mps} m/s must exceed min_speed_mps = {min_speed_mps}")
+    if speed_dynamics not in ("braking", "constant"):
+        raise ValueError(f"speed_dynamics must be 'braking' or 'constant', got {speed_dynamics!r}")
     n = int(round(duration_s / time_step_s))
     dt = float(time_step_s)
     braking = speed_dynamics == "braking"
-    if speed_dynamics not in ("braking", "constant"):
-        raise ValueError(f"speed_dynamics must be 'braking' or 'constant', got {speed_dynamics!r}")
 
     t = np.arange(n + 1) * dt
     delta = np.zeros(n + 1)

@@ -274,6 +274,17 @@ def test_lmi_gain_method_respects_the_gain_bound():
     assert max(pt.reaching_ratio for pt in free.scheduled.points) > 1
 
 
+def test_an_infeasible_point_lmi_names_the_grid_point_speed_lmi_and_status():
+    # The open loop decays at 3.9 1/s; a decay rate of 5 with |K| <= 1 N m/rad is out of reach.
+    spec, veh = load("lmi_bus", {"sliding_mode": {"gain_method": "lmi", "max_gain_norm": 1.0, "decay_rate_per_s": 5.0}})
+    with pytest.raises(DesignError) as exc:
+        sm.design_sliding_mode(spec, veh)
+    msg = str(exc.value)
+    assert exc.value.stage == "lmi"
+    assert "grid point 0 (h=0.36 k=35086 c=3950), v = 20 m/s" in msg
+    assert "LMI (15)" in msg and "status 'infeasible'" in msg and "max_gain_norm" in msg
+
+
 def test_spec_problems_are_spec_errors():
     spec, veh = load("lmi_bus", {"sliding_mode": {"poles": [[-16, 2], [-16, 3], [-600, 2], [-600, -2]]}})
     with pytest.raises(SpecError, match=r"sliding_mode.poles: complex poles must come in conjugate pairs"):
