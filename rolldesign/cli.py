@@ -8,6 +8,7 @@ Heavy libraries are imported inside the commands that need them, so `--help` sta
 
 from __future__ import annotations
 
+import shlex
 import sys
 from pathlib import Path
 from typing import List, Optional
@@ -191,8 +192,11 @@ def check(
             typer.echo(f"stale: {out / s.rel} ({s.reason})", err=True)
             if s.diff:
                 typer.echo(s.diff, err=True)
-        cmd = "rolldesign synth " + " ".join(str(p) for p in paths) + (f" --out {out}" if str(out) != "generated" else "")
-        typer.echo(f"regenerate with: {cmd}", err=True)
+        # The same specs (none: synth finds the same specs/*.yaml) and --out, quoted for a shell.
+        words = ["rolldesign", "synth", *(str(p) for p in specs or ())]
+        if str(out) != "generated":
+            words += ["--out", str(out)]
+        typer.echo(f"{len(stale)} of {len(files)} artifacts stale; regenerate with: {shlex.join(words)}", err=True)
         raise typer.Exit(1)
 
     _run(body)
@@ -240,10 +244,26 @@ def init(
     _run(body)
 
 
+_GLOBAL_FLAGS = ("--debug", "--quiet", "-q")
+
+
+def hoist_global_flags(argv: list[str]) -> list[str]:
+    """Let the global flags stand anywhere (`rolldesign synth -q`), not only before the command:
+    click only accepts a group's options before the subcommand. Arguments after `--` are kept."""
+    if "--" in argv:
+        cut = argv.index("--")
+        head, tail = argv[:cut], argv[cut:]
+    else:
+        head, tail = argv, []
+    flags = [a for a in head if a in _GLOBAL_FLAGS]
+    rest = [a for a in head if a not in _GLOBAL_FLAGS]
+    return flags + rest + tail
+
+
 def main() -> None:
     """Console-script entry point."""
     try:
-        app(prog_name="rolldesign")
+        app(args=hoist_global_flags(sys.argv[1:]), prog_name="rolldesign")
     except SystemExit:
         raise
     sys.exit(0)

@@ -111,3 +111,10 @@ def test_debug_shows_traceback(tmp_path):
     bad.write_text("schema_version: 1\n")
     r = runner.invoke(app, ["--debug", "validate", str(bad)])
     assert r.exit_code != 0 and r.exception is not None
+
+
+def test_global_flags_anywhere():
+    from rolldesign.cli import hoist_global_flags
+
+    assert hoist_global_flags(["synth", "-q", "a.yaml"]) == ["-q", "synth", "a.yaml"]
+    assert hoist_global_flags(["validate", "--debug", "x", "--", "-q"]) == ["--debug", "validate", "x", "--", "-q"]

@@ -138,6 +138,9 @@ def _gains(d: Design) -> dict[str, Any]:
                 "feasible": bool(e.feasible),
                 "peak_ltr_simulation": _num(e.peak_ltr),
                 "peak_ltr_certified": None if not math.isfinite(e.certified_peak_ltr) else _num(e.certified_peak_ltr),
+                "peak_ltr_certified_speed_mps": (
+                    None if not math.isfinite(e.certified_binding_speed_mps) else _num(e.certified_binding_speed_mps)
+                ),
                 "peak_ltr_uncontrolled": _num(e.peak_ltr_uncontrolled),
                 "binding_scenario": {
                     "maneuver": e.binding.maneuver,

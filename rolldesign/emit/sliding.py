@@ -93,6 +93,9 @@ def _table_json(table, d: Design) -> dict[str, Any]:
                 "verified_min_eig_p": _num(pt.min_eig_p),
                 "verified_max_eig_lyapunov": _num(pt.max_eig_lyap),
                 "sliding_poles": [[_num(a), _num(b)] for a, b in np.asarray(pt.sliding_poles)],
+                # < 1: the switching gain dominates the steering's push off the surface (the law
+                # can hold s = 0); >= 1: it cannot (docs/sliding_mode.md).
+                "reaching_ratio": _num(pt.reaching_ratio),
                 "certificate_balanced": _cert(pt.certificate),
             })
     return {
