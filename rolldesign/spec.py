@@ -1,7 +1,8 @@
 """The spec schema: frozen, strict pydantic models, the first stage of the pipeline.
 
 ``load_spec`` (in ``rolldesign.loader``) reads YAML safely, validates it against these models,
-runs the physical checks of ``rolldesign.checks`` and returns a ``Spec``; the core trusts it.
+runs the physical checks of ``rolldesign.checks`` and returns a ``LoadedSpec`` holding the
+``Spec``; the core trusts it.
 
 Conventions: units are in the key names (``mass_kg``); every model forbids unknown keys; numbers
 are strict (``"1300"`` is not a number, ``true`` is not a number) and must be finite.
