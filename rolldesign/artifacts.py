@@ -1,93 +1,495 @@
-"""The only module that writes files: atomic writes of emitted artifacts, and the golden check.
+"""The only module that writes files (the last stage of the pipeline): all-or-nothing writes of the
+emitted artifacts under ``--out``, and the read-only golden-file comparison of ``rolldesign check``.
 
-Writes: every file of a run is first rendered in memory (nothing is written if any stage fails),
-then each is written to a temporary file in its final directory, flushed and fsynced, and only
-then are all renamed into place (``os.replace`` is atomic on POSIX). Temporary files are named
-``.<file>.tmp-<random>``; ones left by a killed run are removed by the next write of that
-folder. Nothing is ever written outside the output directory.
+What a write guarantees
+-----------------------
+The emitters give ``{"N/N.h": text, "N/N.json": text}``. The two files of a spec form a *unit*, the
+directory ``OUT/N``; a reader (firmware build, ``check``, a person) sees either the previous unit
+or the new one, both files from the same run, never one new and one old, and never a half-written
+file. A SIGKILL at any instant leaves the previous artifacts intact, and everything a killed run
+wrote is unnamed and vanishes with it, except inside one short window of about ten syscalls (below).
+
+How (Linux; the choice and the alternatives)
+--------------------------------------------
+1. Prepare, outside any name: every changed file is written to an ``O_TMPFILE`` in ``OUT``,
+   an inode with no directory entry, and fsynced. A process killed here leaves nothing behind.
+   This is the slow part (rendering is already done; this is I/O and fsync).
+2. Commit, per unit (the window): ``mkdir OUT/.N.new-<random>``; link the prepared inodes into
+   it (``linkat`` of ``/proc/self/fd/<fd>``), hard-link the files of the old ``OUT/N`` whose
+   content is unchanged (they keep their inode and mtime) and any other file a user put there;
+   fsync it; then swap it with ``OUT/N`` in one ``renameat2(RENAME_EXCHANGE)``: that single
+   syscall is the switch from the old pair to the new pair. The old directory, now named
+   ``.N.new-<random>``, is emptied and removed.
+
+Why a swapped directory and not the alternatives: two ``rename`` calls (header, then JSON) are
+each atomic, but a kill between them leaves a new header beside an old JSON; a manifest naming
+the current pair would need every reader (a C build) to go through it; a symlink flipped between
+versioned directories would put symlinks and version directories into a committed
+``generated/``. Exchanging the directory keeps the layout plain and makes the pair switch one
+syscall. ``linkat`` cannot replace an existing name and ``rename`` cannot take an unnamed inode,
+so no scheme on POSIX can publish new content without it having a name for a moment: here that
+name is the staging directory, it exists only for the ~10 syscalls of step 2 (no data is written
+or fsynced inside it except the directory itself), and a run killed inside it leaves
+``.N.new-<random>`` (part of the new pair being linked, or of the old one being removed) while
+``OUT/N`` holds a complete pair, old or new.
+The next write of ``OUT`` removes such leftovers (``.N.new-*``, ``.N.old-*``, ``.F.tmp-*``).
+
+Fallbacks (each keeps "never a half-written or mixed pair"): without ``O_TMPFILE`` (other
+kernels, file systems without it, ``/proc`` not mounted) the files are written as named files
+directly into the staging directory, which then exists for the whole write; without
+``RENAME_EXCHANGE`` (macOS uses ``renameatx_np(RENAME_SWAP)``; elsewhere) the old directory is
+renamed to ``.N.old-<random>`` and the staging directory to ``N``: a kill between the two leaves
+no ``N`` but a complete ``.N.old-*``, which the next write renames back before anything else.
+A unit that is a single file (``rolldesign init``) is an ``O_TMPFILE`` linked as
+``.F.tmp-<random>`` and renamed over ``F`` (the window is those two syscalls). Platforms without
+directory file descriptors (Windows) write named temporaries and ``os.replace`` them per file:
+each file is atomic, the pair is not.
+
+Paths
+-----
+``--out`` may be anywhere (it is created if missing; if it is a symlink, the user named it and
+it is followed). Below it, nothing is followed: every operation is relative to a descriptor of
+``OUT`` (``*at`` syscalls), a unit directory that is a symlink is refused, an artifact that is a
+symlink is replaced (not written through), and relative paths are one or two plain name
+components. Nothing is ever written outside ``OUT``. Two runs writing the same ``OUT`` at the
+same time are not supported (the later one may remove the earlier one's staging directory; the
+earlier then fails with an error, leaving a complete pair).
 """
 
 from __future__ import annotations
 
 import difflib
+import errno
+import functools
 import json
 import math
 import os
 import re
 import secrets
-from dataclasses import dataclass
+import stat
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import SpecError
 
-_TMP_RE = re.compile(r"^\..+\.tmp-[0-9a-f]{16}$")
+# Names this module gives its staging entries: ".N.new-<16 hex>", ".N.old-<16 hex>", ".F.tmp-<16 hex>".
+_LEFTOVER_RE = re.compile(r"^\.(?P<unit>.+)\.(?P<kind>new|old|tmp)-[0-9a-f]{16}$", re.DOTALL)
+_RENAME_EXCHANGE = 2  # linux/fs.h
+_RENAME_SWAP = 2  # macOS sys/stdio.h, for renameatx_np
+_O_TMPFILE = getattr(os, "O_TMPFILE", 0)
+_DIR_FDS = {os.open, os.mkdir, os.rename, os.link, os.unlink, os.rmdir, os.stat} <= os.supports_dir_fd and hasattr(
+    os, "O_DIRECTORY")
 
 
-def _target(out_dir: Path, rel: str) -> Path:
-    """Resolve ``rel`` under ``out_dir``, refusing anything that would land outside it."""
-    base = out_dir.resolve()
-    p = (base / rel).resolve()
-    if base != p and base not in p.parents:
-        raise SpecError(f"refusing to write {rel!r}: it resolves outside the output directory {out_dir}")
-    return p
+def _checkpoint(event: str, name: str) -> None:
+    """A no-op seam between the steps of a write. The kill tests replace it (in a subprocess) to
+    pause and to record how far a run got; production code never changes it.
+
+    Events: ``prepare`` (before the data of file ``name`` is written), ``prepared`` (every unit's
+    data is written, nothing named yet), ``commit`` (unit ``name`` enters its named window),
+    ``swap`` (inside the window, before the exchange), ``committed`` (the window is closed).
+    """
 
 
-def _fsync_dir(d: Path) -> None:
+# --------------------------------------------------------------------------- planning
+@dataclass
+class _File:
+    name: str
+    data: bytes
+    fd: int | None = None  # an O_TMPFILE holding ``data`` (fsynced), or None: write by name
+
+
+@dataclass
+class _Unit:
+    """One top-level entry of OUT: a directory N holding files, or a single file."""
+
+    name: str
+    is_dir: bool
+    files: list[tuple[str, bytes]]
+    changed: list[_File] = field(default_factory=list)
+    keep: list[str] = field(default_factory=list)  # entries of the old directory to hard-link over
+    old_fd: int | None = None  # the old directory, if any
+    old_mode: int = 0o755
+
+
+def _check_component(rel: str, part: str) -> None:
+    if part in ("", ".", "..") or "/" in part or "\\" in part or "\0" in part or _LEFTOVER_RE.match(part):
+        raise SpecError(f"refusing to write {rel!r}: {part!r} is not a plain file or directory name "
+                        "(artifact paths are NAME or DIR/NAME under the output directory)")
+
+
+def _plan(files: dict[str, str]) -> list[_Unit]:
+    units: dict[str, _Unit] = {}
+    for rel in sorted(files):
+        parts = rel.split("/")
+        if len(parts) > 2:
+            raise SpecError(f"refusing to write {rel!r}: artifact paths are NAME or DIR/NAME")
+        for part in parts:
+            _check_component(rel, part)
+        unit = units.setdefault(parts[0], _Unit(parts[0], len(parts) == 2, []))
+        if unit.is_dir != (len(parts) == 2):
+            raise SpecError(f"refusing to write {rel!r}: {parts[0]!r} would be both a file and a directory")
+        # Text is written as UTF-8; bytes (PNG plots of `simulate`) as they are.
+        data = files[rel]
+        unit.files.append((parts[-1], data if isinstance(data, bytes) else data.encode("utf-8")))
+    return list(units.values())
+
+
+# --------------------------------------------------------------------------- low-level helpers
+def _write_all(fd: int, data: bytes) -> None:
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view):]
+    os.fsync(fd)
+
+
+def _read_nofollow(name: str, dir_fd: int) -> bytes | None:
+    """Content of regular file ``name`` in ``dir_fd``, or None if it is anything else."""
     try:
-        fd = os.open(d, os.O_RDONLY)
-    except OSError:  # pragma: no cover - platforms without directory fds
-        return
+        # O_NONBLOCK: a FIFO someone left there must not hang the run (it is not a regular file).
+        fd = os.open(name, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC, dir_fd=dir_fd)
+    except OSError as e:
+        if e.errno in (errno.ELOOP, errno.ENOENT, errno.EMLINK):  # ELOOP (EMLINK on FreeBSD): a symlink
+            return None
+        raise
     try:
-        os.fsync(fd)
-    except OSError:  # pragma: no cover
-        pass
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            return None
+        chunks = []
+        while chunk := os.read(fd, 1 << 16):
+            chunks.append(chunk)
+        return b"".join(chunks)
     finally:
         os.close(fd)
 
 
-def clean_stale_temps(folder: Path) -> None:
-    """Remove temporary files a killed run left in ``folder``."""
-    if folder.is_dir():
-        for f in folder.iterdir():
-            if _TMP_RE.match(f.name) and f.is_file():
-                f.unlink(missing_ok=True)
+def _lstat(name: str, dir_fd: int) -> os.stat_result | None:
+    try:
+        return os.stat(name, dir_fd=dir_fd, follow_symlinks=False)
+    except FileNotFoundError:
+        return None
 
 
-def write_artifacts(files: dict[str, str], out_dir: Path) -> list[Path]:
-    """Write ``{relative path: text}`` under ``out_dir`` atomically; returns the paths written.
+def _tmpfile(dir_fd: int, data: bytes) -> int | None:
+    """An unnamed, fsynced file holding ``data`` on OUT's file system, or None if unsupported."""
+    if not _O_TMPFILE:
+        return None
+    try:
+        fd = os.open(".", _O_TMPFILE | os.O_WRONLY | os.O_CLOEXEC, 0o644, dir_fd=dir_fd)
+    except OSError as e:
+        if e.errno in (errno.EOPNOTSUPP, errno.EISDIR, errno.EINVAL, errno.ENOENT):
+            return None
+        raise
+    try:
+        _write_all(fd, data)
+    except BaseException:
+        os.close(fd)
+        raise
+    return fd
 
-    Files whose content is already identical are left untouched (their mtime too).
+
+def _materialize(f: _File, name: str, dir_fd: int) -> None:
+    """Give ``f`` the name ``name`` in ``dir_fd``: link its O_TMPFILE, or write a new file."""
+    if f.fd is not None:
+        try:
+            # With dst_dir_fd, CPython calls linkat(AT_SYMLINK_FOLLOW), which resolves the magic link
+            # to the unnamed inode (plain link() would try to link the /proc symlink itself: EXDEV).
+            os.link(f"/proc/self/fd/{f.fd}", name, dst_dir_fd=dir_fd, follow_symlinks=True)
+            return
+        except OSError as e:
+            if e.errno not in (errno.ENOENT, errno.EXDEV, errno.EPERM, errno.EOPNOTSUPP):
+                raise
+            # /proc not mounted, or linking refused: write the data by name instead.
+    fd = os.open(name, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644, dir_fd=dir_fd)
+    try:
+        _write_all(fd, f.data)
+    except BaseException:
+        os.unlink(name, dir_fd=dir_fd)
+        raise
+    finally:
+        os.close(fd)
+
+
+@functools.lru_cache(maxsize=1)
+def _swap_syscall():
+    """(function, flag) swapping two names atomically: Linux renameat2, macOS renameatx_np."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+    except (OSError, TypeError):  # pragma: no cover - no C library to load (Windows)
+        return None
+    for symbol, flag in (("renameat2", _RENAME_EXCHANGE), ("renameatx_np", _RENAME_SWAP)):
+        fn = getattr(libc, symbol, None)
+        if fn is not None:
+            fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+            fn.restype = ctypes.c_int
+            return fn, flag, ctypes.get_errno
+    return None  # pragma: no cover - old C library
+
+
+def _exchange(dir_fd: int, a: str, b: str) -> bool:
+    """Swap the entries ``a`` and ``b`` of ``dir_fd`` in one syscall; False if unsupported."""
+    sc = _swap_syscall()
+    if sc is None:
+        return False
+    fn, flag, get_errno = sc
+    if fn(dir_fd, os.fsencode(a), dir_fd, os.fsencode(b), flag) == 0:
+        return True
+    err = get_errno()
+    if err in (errno.ENOSYS, errno.EINVAL, errno.EOPNOTSUPP, errno.ENOTSUP):
+        return False  # the kernel or the file system cannot exchange
+    raise OSError(err, os.strerror(err), b)
+
+
+def _empty_and_remove(name: str, dir_fd: int) -> None:
+    """Remove directory ``name`` of ``dir_fd`` and its files, following no symlink."""
+    fd = os.open(name, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW | os.O_CLOEXEC, dir_fd=dir_fd)
+    try:
+        for entry in os.listdir(fd):
+            os.unlink(entry, dir_fd=fd)  # only files and symlinks: units never hold directories
+    finally:
+        os.close(fd)
+    os.rmdir(name, dir_fd=dir_fd)
+
+
+def _fresh(unit: str, kind: str) -> str:
+    return f".{unit}.{kind}-{secrets.token_hex(8)}"
+
+
+def _fsync_fd(fd: int) -> None:
+    try:
+        os.fsync(fd)
+    except OSError:  # pragma: no cover - directories that cannot be fsynced
+        pass
+
+
+def clean_leftovers(out_dir: Path) -> list[str]:
+    """Remove what killed runs left in ``out_dir`` (see the module docstring); returns the names.
+
+    A ``.N.old-*`` directory whose ``N`` is missing (a run killed between the two renames of the
+    fallback swap) is renamed back to ``N`` first: it holds the previous complete pair.
+    """
+    dfd = os.open(out_dir, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
+    try:
+        return _clean_leftovers(dfd)
+    finally:
+        os.close(dfd)
+
+
+def _clean_leftovers(dfd: int) -> list[str]:
+    done = []
+    for name in sorted(os.listdir(dfd)):
+        m = _LEFTOVER_RE.match(name)
+        if not m:
+            continue
+        try:
+            st = _lstat(name, dfd)
+            if st is None:
+                continue
+            if m["kind"] == "old" and stat.S_ISDIR(st.st_mode) and _lstat(m["unit"], dfd) is None:
+                os.rename(name, m["unit"], src_dir_fd=dfd, dst_dir_fd=dfd)
+            elif stat.S_ISDIR(st.st_mode):
+                _empty_and_remove(name, dfd)
+            else:
+                os.unlink(name, dir_fd=dfd)
+        except OSError:  # not ours after all (it holds a directory), or not ours to remove
+            continue
+        done.append(name)
+    if done:
+        _fsync_fd(dfd)
+    return done
+
+
+# --------------------------------------------------------------------------- the two phases
+def _prepare(dfd: int, unit: _Unit, out_dir: Path) -> None:
+    """Find what changed in ``unit`` and write it to unnamed files (nothing named is created)."""
+    where = out_dir / unit.name
+    st = _lstat(unit.name, dfd)
+    old: dict[str, bytes | None] = {}
+    if st is not None:
+        if unit.is_dir and stat.S_ISLNK(st.st_mode):  # (a symlinked single file is replaced, below)
+            raise SpecError(f"refusing to write {where}: it is a symbolic link (nothing under --out is "
+                            "followed); remove it, or point --out at the real directory")
+        if unit.is_dir and not stat.S_ISDIR(st.st_mode):
+            raise SpecError(f"cannot write {where}/: {where} exists and is not a directory")
+        if not unit.is_dir and stat.S_ISDIR(st.st_mode):
+            raise SpecError(f"cannot write {where}: it is a directory")
+        if unit.is_dir:
+            unit.old_fd = os.open(unit.name, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW | os.O_CLOEXEC, dir_fd=dfd)
+            unit.old_mode = stat.S_IMODE(st.st_mode)
+            for entry in sorted(os.listdir(unit.old_fd)):
+                est = os.stat(entry, dir_fd=unit.old_fd, follow_symlinks=False)
+                if stat.S_ISDIR(est.st_mode):
+                    raise SpecError(f"refusing to write {where}/: it holds a directory {entry!r}; a generated "
+                                    "folder holds only the files rolldesign writes (move it elsewhere)")
+                old[entry] = _read_nofollow(entry, unit.old_fd) if stat.S_ISREG(est.st_mode) else None
+        else:
+            old[unit.name] = _read_nofollow(unit.name, dfd)
+    wanted = {name for name, _ in unit.files}
+    for name, data in unit.files:
+        if old.get(name) == data:
+            unit.keep.append(name)  # identical: keeps its inode and mtime
+            continue
+        _checkpoint("prepare", f"{unit.name}/{name}" if unit.is_dir else name)
+        unit.changed.append(_File(name, data, _tmpfile(dfd, data)))
+    unit.keep += [name for name in old if name not in wanted]  # a user's own files stay
+
+
+def _commit(dfd: int, unit: _Unit) -> None:
+    """Publish a prepared unit (the named window of the module docstring)."""
+    _checkpoint("commit", unit.name)
+    if not unit.is_dir:
+        (f,) = unit.changed
+        tmp = _fresh(unit.name, "tmp")
+        _materialize(f, tmp, dfd)
+        try:
+            _checkpoint("swap", unit.name)
+            os.rename(tmp, unit.name, src_dir_fd=dfd, dst_dir_fd=dfd)
+        except BaseException:
+            os.unlink(tmp, dir_fd=dfd)
+            raise
+        _fsync_fd(dfd)
+        _checkpoint("committed", unit.name)
+        return
+    stage = _fresh(unit.name, "new")
+    os.mkdir(stage, 0o777, dir_fd=dfd)  # the umask applies, as for a directory made by mkdir(1)
+    try:
+        sfd = os.open(stage, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW | os.O_CLOEXEC, dir_fd=dfd)
+        try:
+            for f in unit.changed:
+                _materialize(f, f.name, sfd)
+            for name in unit.keep:
+                os.link(name, name, src_dir_fd=unit.old_fd, dst_dir_fd=sfd, follow_symlinks=False)
+            if unit.old_fd is not None:
+                os.chmod(sfd, unit.old_mode)  # the swapped-in directory keeps the old one's mode
+            _fsync_fd(sfd)
+        finally:
+            os.close(sfd)
+        _checkpoint("swap", unit.name)
+        if unit.old_fd is None:
+            os.rename(stage, unit.name, src_dir_fd=dfd, dst_dir_fd=dfd)
+            stage = ""
+        elif not _exchange(dfd, stage, unit.name):  # (after an exchange, `stage` names the old pair)
+            old = _fresh(unit.name, "old")
+            os.rename(unit.name, old, src_dir_fd=dfd, dst_dir_fd=dfd)
+            try:
+                os.rename(stage, unit.name, src_dir_fd=dfd, dst_dir_fd=dfd)
+            except BaseException:
+                os.rename(old, unit.name, src_dir_fd=dfd, dst_dir_fd=dfd)
+                raise
+            stage = old
+    except BaseException:
+        try:  # not swapped: the staging directory holds (part of) the new pair; drop it
+            _empty_and_remove(stage, dfd)
+        except OSError:
+            pass  # the next write removes it
+        raise
+    _fsync_fd(dfd)
+    if stage:
+        try:  # the old pair, now garbage
+            _empty_and_remove(stage, dfd)
+        except OSError:
+            pass  # the new pair is in place; the next write removes the old one
+    _checkpoint("committed", unit.name)
+
+
+def _close(units: list[_Unit]) -> None:
+    for u in units:
+        for f in u.changed:
+            if f.fd is not None:
+                os.close(f.fd)
+                f.fd = None
+        if u.old_fd is not None:
+            os.close(u.old_fd)
+            u.old_fd = None
+
+
+def write_artifacts(files: dict[str, str | bytes], out_dir: Path) -> list[Path]:
+    """Write ``{relative path: text}`` under ``out_dir``, one unit (``N/...``) at a time, atomically.
+
+    Parameters
+    ----------
+    files : dict[str, str]
+        Relative paths ``NAME`` or ``DIR/NAME`` (plain components) -> UTF-8 text.
+    out_dir : Path
+        The output directory; created if missing.
+
+    Returns
+    -------
+    list[Path]
+        ``out_dir / rel`` of the files whose content changed. Identical files are left untouched
+        (their mtime too); a unit with no change is not rewritten at all.
+
+    Raises
+    ------
+    SpecError
+        A path that would leave ``out_dir``, a symlink or a foreign directory in the way, or an
+        OS error (disk full, permissions); the previous artifacts are then intact.
     """
     out_dir = Path(out_dir)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise SpecError(f"--out {out_dir}: exists and is not a directory")
-    plan = [(_target(out_dir, rel), text.encode("utf-8")) for rel, text in sorted(files.items())]
-    temps: list[tuple[Path, Path]] = []
+    units = _plan(files)
     try:
-        for dest, data in plan:
-            dest.parent.mkdir(parents=True, exist_ok=True)
-            clean_stale_temps(dest.parent)
-            if dest.is_file() and dest.read_bytes() == data:
-                continue
-            tmp = dest.parent / f".{dest.name}.tmp-{secrets.token_hex(8)}"
-            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
-            temps.append((tmp, dest))
-            with os.fdopen(fd, "wb") as fh:
-                fh.write(data)
-                fh.flush()
-                os.fsync(fh.fileno())
-        for tmp, dest in temps:
-            os.replace(tmp, dest)
-        for d in sorted({dest.parent for _, dest in temps}):
-            _fsync_dir(d)
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise SpecError(f"--out {out_dir}: exists and is not a directory") from None
     except OSError as exc:
-        for tmp, _ in temps:
-            try:
-                tmp.unlink()
-            except OSError:
-                pass
-        raise SpecError(f"cannot write artifacts under {out_dir}: {exc.strerror or exc}") from exc
-    return [dest for _, dest in temps]
+        raise SpecError(f"cannot create the output directory {out_dir}: {exc.strerror or exc}") from exc
+    if not out_dir.is_dir():
+        raise SpecError(f"--out {out_dir}: exists and is not a directory")
+    if not _DIR_FDS:  # pragma: no cover - exercised by a test that monkeypatches _DIR_FDS
+        return _write_by_path(units, out_dir)
+    try:
+        dfd = os.open(out_dir, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
+    except OSError as exc:
+        raise SpecError(f"cannot open the output directory {out_dir}: {exc.strerror or exc}") from exc
+    try:
+        _clean_leftovers(dfd)
+        for unit in units:
+            _prepare(dfd, unit, out_dir)
+        _checkpoint("prepared", "")
+        written = []
+        for unit in units:
+            if unit.changed:
+                _commit(dfd, unit)
+                written += [out_dir / unit.name / f.name if unit.is_dir else out_dir / f.name for f in unit.changed]
+        return written
+    except OSError as exc:
+        where = f" ({exc.filename})" if isinstance(exc.filename, str) else ""
+        raise SpecError(f"cannot write artifacts under {out_dir}{where}: {exc.strerror or exc}") from exc
+    finally:
+        _close(units)
+        os.close(dfd)
+
+
+def _write_by_path(units: list[_Unit], out_dir: Path) -> list[Path]:
+    """Platforms without directory descriptors: named temporaries, ``os.replace`` per file."""
+    written = []
+    for unit in units:
+        folder = out_dir / unit.name if unit.is_dir else out_dir
+        if folder.is_symlink() or (unit.is_dir and folder.exists() and not folder.is_dir()):
+            raise SpecError(f"refusing to write {folder}: a symbolic link or not a directory")
+        folder.mkdir(exist_ok=True)
+        temps = []
+        try:
+            for name, data in unit.files:
+                dest = folder / name
+                if dest.is_file() and not dest.is_symlink() and dest.read_bytes() == data:
+                    continue
+                tmp = folder / _fresh(name, "tmp")
+                with open(tmp, "xb") as fh:
+                    fh.write(data)
+                    fh.flush()
+                    os.fsync(fh.fileno())
+                temps.append((tmp, dest))
+            for tmp, dest in temps:
+                os.replace(tmp, dest)
+        except OSError as exc:
+            for tmp, _ in temps:
+                tmp.unlink(missing_ok=True)
+            raise SpecError(f"cannot write artifacts under {out_dir}: {exc.strerror or exc}") from exc
+        written += [dest for _, dest in temps]
+    return written
 
 
 # --------------------------------------------------------------------------- golden check
@@ -96,66 +498,130 @@ class Stale:
     """A generated file that does not match what the spec produces."""
 
     rel: str
-    reason: str  # "missing" | "differs"
-    diff: str  # unified diff, truncated
+    reason: str  # "missing" | "differs" | "not a regular file"
+    diff: str  # unified diff (on disk -> from spec), truncated; or a note
 
 
-_NUM_RE = re.compile(r"[-+]?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?f?")
+# A number token of C or JSON text: not glued to an identifier or another number (so the digits
+# of MMST_TABLE2_H or of a hex hash are not numbers), with an optional C float suffix.
+_NUM_RE = re.compile(r"(?<![\w.])[-+]?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?[fF]?(?![\w.])")
 
 
-def _json_close(a, b, rtol: float) -> bool:
-    if isinstance(a, bool) or isinstance(b, bool):
-        return a == b
+def _is_int_token(tok: str) -> bool:
+    return re.fullmatch(r"[-+]?\d+", tok) is not None
+
+
+def _close_enough(x: float, y: float, rtol: float) -> bool:
+    return x == y or math.isclose(x, y, rel_tol=rtol, abs_tol=0.0)
+
+
+def _json_diff(a, b, rtol: float, path: str = "") -> str | None:
+    """Where JSON values ``a`` (on disk) and ``b`` differ beyond ``rtol``, or None.
+
+    Integers (counts, indices, versions) must be equal; floats may differ by ``rtol``."""
+    if isinstance(a, bool) or isinstance(b, bool) or a is None or b is None:
+        return None if a is b or a == b and type(a) is type(b) else path or "(top)"
+    if isinstance(a, int) and isinstance(b, int):
+        return None if a == b else path
     if isinstance(a, (int, float)) and isinstance(b, (int, float)):
-        return math.isclose(a, b, rel_tol=rtol, abs_tol=0.0) or a == b
+        if isinstance(a, int) != isinstance(b, int):
+            return path  # 8 vs 8.0: a type change, not noise
+        return None if _close_enough(a, b, rtol) else f"{path}: {a!r} vs {b!r}"
     if isinstance(a, dict) and isinstance(b, dict):
-        return a.keys() == b.keys() and all(_json_close(a[k], b[k], rtol) for k in a)
+        if a.keys() != b.keys():
+            return f"{path or '(top)'}: keys {sorted(set(a) ^ set(b))}"
+        for k in sorted(a):
+            d = _json_diff(a[k], b[k], rtol, f"{path}.{k}" if path else k)
+            if d:
+                return d
+        return None
     if isinstance(a, list) and isinstance(b, list):
-        return len(a) == len(b) and all(_json_close(x, y, rtol) for x, y in zip(a, b))
-    return a == b
+        if len(a) != len(b):
+            return f"{path}: {len(a)} vs {len(b)} items"
+        for i, (x, y) in enumerate(zip(a, b)):
+            d = _json_diff(x, y, rtol, f"{path}[{i}]")
+            if d:
+                return d
+        return None
+    return None if a == b else path or "(top)"
 
 
-def _text_close(a: str, b: str, rtol: float) -> bool:
-    """Equal up to numbers within ``rtol`` (C header); the non-numeric text must be identical."""
+def _text_diff(a: str, b: str, rtol: float) -> str | None:
+    """Where C text ``a`` and ``b`` differ beyond ``rtol``, or None. Everything but float literals
+    must be identical; integer literals (dimensions, indices) must be equal."""
     if _NUM_RE.sub("#", a) != _NUM_RE.sub("#", b):
-        return False
-    na, nb = _NUM_RE.findall(a), _NUM_RE.findall(b)
-    for x, y in zip(na, nb):
+        return "text other than numbers differs"
+    for m, n in zip(_NUM_RE.finditer(a), _NUM_RE.finditer(b)):
+        x, y = m.group(), n.group()
         if x == y:
             continue
-        fx, fy = float(x.rstrip("f")), float(y.rstrip("f"))
-        if not math.isclose(fx, fy, rel_tol=rtol, abs_tol=0.0):
-            return False
-    return True
+        line = a.count("\n", 0, m.start()) + 1
+        if _is_int_token(x) or _is_int_token(y):
+            return f"line {line}: integer {x} vs {y}"
+        if x[-1] in "fF" and y[-1] not in "fF" or y[-1] in "fF" and x[-1] not in "fF":
+            return f"line {line}: {x} vs {y} (suffix)"
+        if not _close_enough(float(x.rstrip("fF")), float(y.rstrip("fF")), rtol):
+            return f"line {line}: {x} vs {y}"
+    return None
 
 
-def _same(rel: str, expected: str, actual: str, rtol: float) -> bool:
+def _difference(rel: str, expected: str, actual: str, rtol: float) -> str | None:
+    """None if ``actual`` (on disk) matches ``expected`` (byte-exact, or within ``rtol``)."""
     if expected == actual:
-        return True
+        return None
     if rtol <= 0:
-        return False
+        return "differs"
     if rel.endswith(".json"):
         try:
-            return _json_close(json.loads(expected), json.loads(actual), rtol)
+            d = _json_diff(json.loads(actual), json.loads(expected), rtol)
         except ValueError:
-            return False
-    return _text_close(expected, actual, rtol)
+            return "not valid JSON"
+        return None if d is None else f"first difference beyond --rtol {rtol:g} at {d}"
+    d = _text_diff(actual, expected, rtol)
+    return None if d is None else f"first difference beyond --rtol {rtol:g}: {d}"
 
 
 def check_artifacts(files: dict[str, str], out_dir: Path, *, rtol: float = 0.0, max_diff_lines: int = 40) -> list[Stale]:
-    """Compare ``files`` with what is on disk under ``out_dir``; read-only."""
+    """Compare ``files`` with what is on disk under ``out_dir``; read-only.
+
+    Parameters
+    ----------
+    files : dict[str, str]
+        ``{relative path: expected text}``, as given to ``write_artifacts``.
+    out_dir : Path
+    rtol : float
+        0: byte-exact. Otherwise float literals (JSON floats, C literals with or without the
+        ``f`` suffix) may differ by this relative tolerance; all other text, integers included,
+        must be identical.
+    max_diff_lines : int
+        The unified diff of a stale file is cut after this many lines.
+
+    Returns
+    -------
+    list[Stale]
+        Empty if every file is up to date. A file that is a symlink is stale (``synth`` would
+        replace it with a regular file).
+    """
     stale = []
-    for rel, expected in sorted(files.items()):
-        p = _target(Path(out_dir), rel)
-        if not p.is_file():
+    out_dir = Path(out_dir)
+    for rel in sorted(files):
+        expected = files[rel]
+        p = out_dir / rel
+        linked = any((out_dir / "/".join(rel.split("/")[: i + 1])).is_symlink() for i in range(rel.count("/") + 1))
+        if not linked and not p.exists():
             stale.append(Stale(rel, "missing", ""))
+            continue
+        if linked or not p.is_file():
+            stale.append(Stale(rel, "not a regular file", "(a symbolic link or a special file; "
+                                                          "synth writes a regular file here)"))
             continue
         try:
             actual = p.read_text(encoding="utf-8")
         except (OSError, UnicodeDecodeError) as exc:
             stale.append(Stale(rel, "differs", f"(unreadable: {exc})"))
             continue
-        if _same(rel, expected, actual, rtol):
+        why = _difference(rel, expected, actual, rtol)
+        if why is None:
             continue
         diff = list(
             difflib.unified_diff(
@@ -165,5 +631,6 @@ def check_artifacts(files: dict[str, str], out_dir: Path, *, rtol: float = 0.0, 
         )
         if len(diff) > max_diff_lines:
             diff = diff[:max_diff_lines] + [f"... ({len(diff) - max_diff_lines} more diff lines)"]
-        stale.append(Stale(rel, "differs", "\n".join(diff)))
+        reason = "differs" if why == "differs" else f"differs: {why}"
+        stale.append(Stale(rel, reason, "\n".join(diff)))
     return stale

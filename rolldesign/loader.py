@@ -215,8 +215,12 @@ def _compose(text: str, source: str) -> yaml.Node:
         _fail(source, "the file is empty (a spec is a mapping: schema_version, name, vehicle, ...; "
                       "`rolldesign init` writes a commented example)")
     if not isinstance(root, yaml.MappingNode) or root.tag != _MAP:
+        kind = _node_kind(root)
+        if root.tag not in (_MAP, _SEQ, _STR, _INT, _FLOAT, _BOOL, _NULL, _TIMESTAMP):
+            # `!!python/object/apply:os.system {...}` is a mapping too: say why it is not one of ours.
+            kind += f" tagged {_show_tag(root.tag)!r} (YAML tags are not allowed; they are never executed)"
         _fail(source, f"the top level must be a mapping of keys (schema_version, name, vehicle, ...), "
-                      f"got {_node_kind(root)}", line=_mark_line(root.start_mark))
+                      f"got {kind}", line=_mark_line(root.start_mark))
     return root
 
 
