@@ -166,15 +166,19 @@ def test_syntax_error_has_line_and_column():
 
 def test_tab_indentation_is_explained():
     text = GOOD.replace("  mass_kg: 1300", "\tmass_kg: 1300")
+    line = 1 + GOOD.splitlines().index("  mass_kg: 1300")
     assert problems_of(load_spec_text, text, "s.yaml") == [
-        "error: s.yaml:9:1: YAML syntax error: found character that cannot start any token "
+        f"error: s.yaml:{line}:1: YAML syntax error: found character that cannot start any token "
         "(while scanning for the next token); tabs cannot indent YAML, use spaces"]
 
 
 def test_two_documents():
     got = problems_of(load_spec_text, GOOD + "---\nname: other\n", "s.yaml")
-    assert got == ["error: s.yaml:52:1: YAML syntax error: but found another document "
-                   "(expected a single document in the stream at line 4, column 1)"]
+    # Lines computed from the bundled spec, so editing its comments does not break the test.
+    second = GOOD.count("\n") + 1
+    first = 1 + next(i for i, ln in enumerate(GOOD.splitlines()) if ln.strip() and not ln.startswith("#"))
+    assert got == [f"error: s.yaml:{second}:1: YAML syntax error: but found another document "
+                   f"(expected a single document in the stream at line {first}, column 1)"]
 
 
 def test_control_character():
@@ -225,8 +229,9 @@ def test_keys_must_be_strings():
 
 def test_merge_keys_are_rejected():
     text = GOOD.replace("  elk:\n    type: elk", "  elk:\n    <<: {type: elk}")
+    line = 1 + text.splitlines().index("    <<: {type: elk}")
     assert problems_of(load_spec_text, text, "s.yaml") == [
-        "error: s.yaml:43: maneuvers.elk: merge keys ('<<') are not supported; write the keys out"]
+        f"error: s.yaml:{line}: maneuvers.elk: merge keys ('<<') are not supported; write the keys out"]
 
 
 def test_aliases_are_allowed():
