@@ -51,6 +51,10 @@ _RESERVED_MACRO_PREFIXES = (
     (re.compile(r"ATOMIC_[A-Z]"), "<stdatomic.h> reserves macros starting with ATOMIC_"),
 )
 
+# The name is also a directory and file name (N/N.h): Windows cannot create these, with any case.
+_WINDOWS_DEVICES = frozenset(["con", "prn", "aux", "nul", *(f"com{i}" for i in range(1, 10)),
+                              *(f"lpt{i}" for i in range(1, 10))])
+
 # Static roll stability is reported per (h, k) pair (c does not enter k > m g h); a grid of
 # hundreds of unstable pairs gets the first few and a count, not a wall of text.
 _MAX_UNSTABLE_REPORTED = 10
@@ -121,6 +125,10 @@ def _check_name(name: str, add) -> None:
         return
     if name in C_KEYWORDS or name.lower() in C_KEYWORDS:
         add("name", f"{name!r} is a C or C++ keyword; choose another name (it prefixes every generated identifier)")
+        return
+    if name.lower() in _WINDOWS_DEVICES:
+        add("name", f"{name!r} is a reserved device name on Windows: the artifacts {name}/{name}.h could not be "
+                    "created or checked out there; choose another name")
         return
     if name.startswith("__") or re.match(r"_[A-Z]", name):
         add("name", f"{name!r} is reserved: C reserves identifiers starting with '__' or '_' and an "

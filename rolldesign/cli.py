@@ -8,6 +8,7 @@ Heavy libraries are imported inside the commands that need them, so `--help` sta
 
 from __future__ import annotations
 
+import dataclasses
 import shlex
 import sys
 from pathlib import Path
@@ -129,7 +130,12 @@ def _build(paths: list[Path]) -> dict[str, str]:
 
     files: dict[str, str] = {}
     for ls in _load_all(paths):
-        d = design(ls.spec, source_name=ls.source_name)
+        try:
+            d = design(ls.spec, source_name=ls.source_name)
+        except RolldesignError as exc:
+            # Design stages know the spec, not its file: name it (several specs may be built).
+            exc.problems = tuple(p if p.file else dataclasses.replace(p, file=ls.source_name) for p in exc.problems)
+            raise
         files.update(emit_all(d))
     return files
 
