@@ -1,0 +1,24 @@
+/*
+ * host_main.c - runs the example controller on the host: reads "a_y phi" pairs (m/s^2, rad),
+ * one sample per line, from stdin and prints "selected cg_height_m brake_force_n" per sample
+ * (%.9g: exact for float). The tests feed it a simulated elk test and compare with Python.
+ */
+#include <stdio.h>
+
+#include "rollover_controller.h"
+
+int main(void)
+{
+    double ay, phi;
+    if (rollover_init() != 0) {
+        fprintf(stderr, "rollover_init failed\n");
+        return 1;
+    }
+    while (scanf("%lf %lf", &ay, &phi) == 2) {
+        unsigned int sel = 0u;
+        rd_real_t h = (rd_real_t)0;
+        rd_real_t u = rollover_tick((rd_real_t)ay, (rd_real_t)phi, &sel, &h);
+        printf("%u %.9g %.9g\n", sel, (double)h, (double)u);
+    }
+    return 0;
+}

@@ -1,0 +1,50 @@
+/*
+ * two_vehicles.c - two generated headers (different prefixes) and the runtime linked once in
+ * one image: a firmware that serves two vehicle variants, or a tractor and a trailer. Each
+ * vehicle has its own const config (flash) and its own state (RAM); the runtime has none.
+ *
+ * Reads "a_y_1 phi_1 a_y_2 phi_2" per line from stdin, prints "sel_1 u_1 sel_2 u_2" (%.9g).
+ * Build: cc -I<runtime> -I<gen>/mmst_table2 -I<gen>/lmi_bus two_vehicles.c rolldesign_runtime.c
+ */
+#include <stdio.h>
+
+#include "lmi_bus.h"
+#include "mmst_table2.h"
+#include "rolldesign_runtime.h"
+
+#define RD_CHECK_PREFIX MMST_TABLE2
+#include "rolldesign_check.h"
+#define RD_CHECK_PREFIX LMI_BUS
+#include "rolldesign_check.h"
+
+#if MMST_TABLE2_HAS_GAINS
+static const rd_config car = RD_CONFIG(mmst_table2, MMST_TABLE2);
+#else
+static const rd_config car = RD_CONFIG_NO_GAINS(mmst_table2, MMST_TABLE2);
+#endif
+#if LMI_BUS_HAS_GAINS
+static const rd_config bus = RD_CONFIG(lmi_bus, LMI_BUS);
+#else
+static const rd_config bus = RD_CONFIG_NO_GAINS(lmi_bus, LMI_BUS);
+#endif
+
+int main(void)
+{
+    static rd_state car_state, bus_state;
+    double a1, p1, a2, p2;
+    if (rd_init(&car_state, &car) != RD_OK || rd_init(&bus_state, &bus) != RD_OK) {
+        fprintf(stderr, "rd_init failed\n");
+        return 1;
+    }
+    while (scanf("%lf %lf %lf %lf", &a1, &p1, &a2, &p2) == 4) {
+        rd_output o1, o2;
+        if (rd_step(&car_state, (rd_real_t)a1, (rd_real_t)p1, &o1) != RD_OK ||
+            rd_step(&bus_state, (rd_real_t)a2, (rd_real_t)p2, &o2) != RD_OK) {
+            fprintf(stderr, "rd_step failed\n");
+            return 1;
+        }
+        printf("%u %.9g %u %.9g\n", o1.selected, (double)o1.brake_force_n, o2.selected,
+               (double)o2.brake_force_n);
+    }
+    return 0;
+}
