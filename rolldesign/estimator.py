@@ -132,14 +132,17 @@ class EstimatorTrace:
 
 def switch_decision(j: np.ndarray, current: int, held_samples: int, bank: EstimatorBank) -> int:
     """Switching rule (10) with tie tolerance, hysteresis and minimum dwell. ``j`` (M,) costs."""
-    jmin = float(np.min(j))
+    # Thresholds in the costs' own precision: firmware adds the header's (rounded) float tie
+    # tolerance to a float minimum; a float64 sum rounded afterwards could differ in the last bit.
+    real = j.dtype.type
+    jmin = real(np.min(j))
     # Lowest index among the costs tied with the minimum.
-    cand = int(np.flatnonzero(j <= jmin + bank.tie_tolerance)[0])
+    cand = int(np.flatnonzero(j <= jmin + real(bank.tie_tolerance))[0])
     if cand == current:
         return current
     if held_samples < bank.min_dwell_samples:
         return current
-    if not (j[cand] < j[current] - bank.hysteresis):
+    if not (j[cand] < j[current] - real(bank.hysteresis)):
         return current
     return cand
 

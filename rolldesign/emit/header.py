@@ -115,6 +115,7 @@ def build_context(d: Design) -> dict:
         "n_k": len({p.params.k for p in d.points}),
         "n_c": len({p.params.c for p in d.points}),
         "ltr_limit": c_float(s.limits.ltr_limit, scalar),
+        "max_brake_force": None if s.controller.max_brake_force_n is None else c_float(s.controller.max_brake_force_n, scalar),
         "bank": _bank_context(d, nm, scalar),
         "gains": _gains_context(d, nm, scalar),
         "sliding": None,
