@@ -104,8 +104,11 @@ def test_group_abort(plants):
     batch = Batch(plant=np.array([2, 2, 2, 0]), steering=np.zeros(4, int), speed_mps=np.array([34.4, 30.0, 25.0, 34.4]),
                   gain=np.array([0.0, 0.0, 0.0, 400.0]), group=np.array([0, 0, 0, 1]))
     r = simulate_batch(plants, inputs, batch, settings=settings(), stop_at_violation=True)
-    assert r.violated[0] and not r.violated[3]
-    assert np.all(r.violated[1:3] | r.aborted[1:3])
+    # Which member of group 0 records the violation first depends on numba's thread schedule
+    # (a violator aborts the others); what is deterministic: the group fails, every member
+    # either violated or was aborted, and group 1 is untouched.
+    assert r.violated[:3].any() and not r.violated[3]
+    assert np.all(r.violated[:3] | r.aborted[:3])
     assert r.t_stop_s[3] == pytest.approx(4.0)
 
 
