@@ -114,6 +114,7 @@ def physical_checks(spec: Spec, lines: Mapping[str, int]) -> list[Problem]:
         _check_roll_stability(spec, add)
     _check_estimator(spec, bank, add)
     _check_design(spec, add)
+    _check_float_range(spec, add)
     return out
 
 
@@ -284,6 +285,43 @@ def _check_estimator(spec: Spec, bank: int | None, add) -> None:
     elif init.index is not None:
         add(f"{base}.index", f"only allowed with policy 'index' (policy is {init.policy!r}); remove it or "
                              "set policy: index")
+
+
+# --------------------------------------------------------------------------- C float range
+_FLT_MAX = 3.4028234663852886e38  # the largest finite IEEE single
+
+
+def _spec_path(segs: tuple) -> str:
+    # The loader's spelling of a key path (user-named maneuvers may need quoting).
+    out = ""
+    for s in segs:
+        if isinstance(s, int):
+            out += f"[{s}]"
+        elif re.fullmatch(r"[A-Za-z_][A-Za-z0-9_\-]*", s):
+            out += f".{s}" if out else s
+        else:
+            out += f"[{s!r}]"
+    return out
+
+
+def _check_float_range(spec: Spec, add) -> None:
+    """With ``output.c_scalar: float`` every number must fit a C float: the header stores the
+    spec's numbers (and what is computed from them) as float literals, and 1e39 has none."""
+    if spec.output.c_scalar != "float":
+        return
+
+    def walk(v, segs: tuple) -> None:
+        if isinstance(v, dict):
+            for k, x in v.items():
+                walk(x, segs + (k,))
+        elif isinstance(v, (list, tuple)):
+            for i, x in enumerate(v):
+                walk(x, segs + (i,))
+        elif isinstance(v, float) and abs(v) > _FLT_MAX:
+            add(_spec_path(segs), f"must be at most {_FLT_MAX:.8g} in magnitude (the largest C float; "
+                                  f"output.c_scalar is 'float'), got {v!r}; or set output.c_scalar: double")
+
+    walk(spec.model_dump(mode="python", by_alias=True), ())
 
 
 # --------------------------------------------------------------------------- design

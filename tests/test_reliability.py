@@ -245,6 +245,20 @@ def test_enormous_cross_product_is_rejected_before_any_allocation(monkeypatch, t
     assert not (tmp_path / "out").exists()
 
 
+# --------------------------------------------------------------------------- values a C float cannot hold
+def test_numbers_beyond_the_c_float_range_are_input_errors_for_float_tables(tmp_path):
+    """estimator.alpha: 1e39 is a valid double but no C float: with c_scalar float it is exit 2
+    at its key (it used to reach the emitter and end as an internal error); with double it designs."""
+    p = reduced(tmp_path, overrides={"estimator": {"alpha": 1e39}})
+    r = cli("synth", p, "--out", tmp_path / "out")
+    assert r.exit_code == 2 and not (tmp_path / "out").exists()
+    assert r.output == (f"error: {p}:34: estimator.alpha: must be at most 3.4028235e+38 in magnitude (the largest "
+                        "C float; output.c_scalar is 'float'), got 1e+39; or set output.c_scalar: double\n")
+    p = reduced(tmp_path, overrides={"estimator": {"alpha": 1e39}, "output": {"c_scalar": "double"}})
+    assert cli("synth", p, "--out", tmp_path / "out").exit_code == 0
+    assert "#define MMST_TABLE2_MMST_ALPHA 1e+39\n" in (tmp_path / "out/mmst_table2/mmst_table2.h").read_text()
+
+
 # --------------------------------------------------------------------------- names
 # Independent of checks.C_KEYWORDS: C11 6.4.1, C23 additions, and the C++20 keywords.
 C11 = ("auto break case char const continue default do double else enum extern float for goto if inline int "
