@@ -385,13 +385,13 @@ def _commit(dfd: int, unit: _Unit) -> None:
         except OSError:
             pass  # the next write removes it
         raise
-    _fsync_fd(dfd)
     if stage:
         try:  # the old pair, now garbage
             _empty_and_remove(stage, dfd)
         except OSError:
             pass  # the new pair is in place; the next write removes the old one
     _checkpoint("committed", unit.name)
+    _fsync_fd(dfd)  # the swap (and the removal) made durable, outside the window
 
 
 def _close(units: list[_Unit]) -> None:

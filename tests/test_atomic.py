@@ -314,6 +314,7 @@ LOOP_DRIVER = PAIR_SRC + textwrap.dedent(r"""
         elif event not in ("commit", "swap"):  # no pause in the named window: it is meant to be short
             time.sleep(rng.random() * 0.003)
     a._checkpoint = checkpoint
+    os.write(tfd, b"ready\n")  # imported: the kills are timed from here, not from the fork
     i = start
     while True:
         i += 1
@@ -363,7 +364,10 @@ def test_sigkill_at_random_points_of_a_write_loop(tmp_path):
         trace.write_text("")
         with spawn([PY, "-c", LOOP_DRIVER, str(out), str(trace), str(it), str(version), ""],
                    stderr=subprocess.PIPE) as proc:
-            time.sleep(0.06 + rng.random() * 0.25)
+            deadline = time.monotonic() + 60
+            while not trace.read_text().startswith("ready") and time.monotonic() < deadline:
+                time.sleep(0.001)
+            time.sleep(rng.random() * 0.1)
             proc.send_signal(signal.SIGKILL)
             _, err = proc.communicate()
         assert proc.returncode == -signal.SIGKILL, err.decode()

@@ -604,3 +604,14 @@ def test_rtol_via_the_cli(tmp_path):
     assert cli("check", spec, "--out", out, "--rtol", "1e-5").exit_code == 0
     r = cli("check", spec, "--out", out, "--rtol", "-1")
     assert r.exit_code == 2  # typer's own usage error for a negative tolerance
+
+
+def test_input_errors_found_by_a_design_stage_name_the_file_and_line(tmp_path):
+    p = tmp_path / "lmi_bus.yaml"
+    p.write_text(spec_text("lmi_bus", no_design=True, overrides={
+        "sliding_mode": {"poles": [[-16, 2], [-16, 3], [-600, 2], [-600, -2]]}}))
+    line = p.read_text().splitlines().index("  poles:") + 1
+    r = cli("synth", p, "--out", tmp_path / "out")
+    assert r.exit_code == 2 and not (tmp_path / "out").exists()
+    assert r.output == (f"error: {p}:{line}: sliding_mode.poles: complex poles must come in conjugate pairs: "
+                        "-16+2i has no conjugate\n")
