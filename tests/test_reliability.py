@@ -388,6 +388,25 @@ def test_gain_that_fails_its_recheck_is_a_design_error(tmp_path, previous, monke
                  "does not hold when re-checked")
 
 
+def test_loop_unstable_at_one_design_speed_is_a_design_error(tmp_path, previous, monkeypatch):
+    """Certified criterion: the always-active loop of one grid point is unstable at one of the
+    design speeds (a fault injected into its model): the point and the speed are named."""
+    from rolldesign import gains
+
+    out, before = previous
+    real = gains.closed_loop
+
+    def unstable(veh, p, v, gain):
+        a, b, c = real(veh, p, v, gain)
+        return (a + 20.0 * np.eye(4) if p.h == 0.85 and v == 30.0 else a), b, c
+
+    monkeypatch.setattr(gains, "closed_loop", unstable)
+    msg = design_fails([gains_spec(tmp_path, criterion="certified", speeds_mps=[30.0, 34.4])], out, before,
+                       "[gains] no gain up to design.bisection.gain_max", "certified peak",
+                       "at h=0.85 k=36000 c=5000", "at 30 m/s")
+    assert "h=0.5 " not in msg
+
+
 def _nan_from_simulator(monkeypatch, plant: int):
     from rolldesign import gains
 
