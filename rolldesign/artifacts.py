@@ -118,7 +118,7 @@ def _check_component(rel: str, part: str) -> None:
                         "(artifact paths are NAME or DIR/NAME under the output directory)")
 
 
-def _plan(files: dict[str, str]) -> list[_Unit]:
+def _plan(files: dict[str, str | bytes]) -> list[_Unit]:
     units: dict[str, _Unit] = {}
     for rel in sorted(files):
         parts = rel.split("/")
@@ -410,8 +410,9 @@ def write_artifacts(files: dict[str, str | bytes], out_dir: Path) -> list[Path]:
 
     Parameters
     ----------
-    files : dict[str, str]
-        Relative paths ``NAME`` or ``DIR/NAME`` (plain components) -> UTF-8 text.
+    files : dict[str, str | bytes]
+        Relative paths ``NAME`` or ``DIR/NAME`` (plain components) -> text (written as UTF-8)
+        or bytes (written as they are).
     out_dir : Path
         The output directory; created if missing.
 

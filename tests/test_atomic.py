@@ -485,3 +485,10 @@ def test_sigkill_inside_the_window_leaves_a_complete_pair_and_is_cleaned(tmp_pat
         k.split("/")[1]: v for k, v in pair(1, size=7919).items()}
     write_artifacts(pair(0), out)
     assert os.listdir(out) == ["car"] and read_pair(out) == 0
+
+
+def test_bytes_are_written_as_they_are(tmp_path):
+    png = b"\x89PNG\r\n\x1a\n\x00\xff" * 10
+    write_artifacts({"car/plot.png": png, "car/car.h": "h\n"}, tmp_path)
+    assert (tmp_path / "car/plot.png").read_bytes() == png
+    assert write_artifacts({"car/plot.png": png, "car/car.h": "h\n"}, tmp_path) == []

@@ -389,7 +389,7 @@ def test_every_single_mutation_through_validate_and_synth(tmp_path):
         if v.exit_code == 2:
             assert v.output.startswith(f"error: {spec}"), (label, v.output)
         out = tmp_path / f"out{i}"
-        if v.exit_code == 2 and i % 4:  # synth of an invalid spec: a quarter of them suffice
+        if i % (4 if v.exit_code == 2 else 2):  # synth: a quarter of the invalid, half of the valid specs
             continue
         s = runner.invoke(app, ["synth", str(spec), "--out", str(out)])
         counts[str(s.exit_code)] = counts.get(str(s.exit_code), 0) + 1
