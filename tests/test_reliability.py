@@ -160,7 +160,7 @@ def test_alias_bombs_are_cut_fast_with_bounded_memory(bomb):
     err, elapsed, peak = _measure(load_spec_text, bomb, "bomb.yaml", memory=bomb is ALIAS_BOMB)
     msgs = [p.format() for p in err.problems]
     assert len(msgs) == 1 and "expands to more than 100000 values" in msgs[0], msgs
-    print(f"\nalias bomb: {elapsed * 1e3:.0f} ms, peak {peak / 2**20:.1f} MiB (tracemalloc)")
+    print(f"\nalias bomb: {elapsed * 1e3:.0f} ms" + (f", peak {peak / 2**20:.1f} MiB (tracemalloc)" if peak else ""))
     # Expanding would need up to ~10^12 nodes; the walk stops at 10^5. Bounds with a wide margin
     # (measured: 0.2-0.5 s and 10-20 MiB, the visited paths' line map and the node tree).
     assert elapsed < 2.0
