@@ -430,8 +430,6 @@ def test_nan_from_the_simulator_never_reaches_the_artifacts(tmp_path, previous, 
     assert tree(out) == before
 
 
-@pytest.mark.xfail(strict=True, reason="rolldesign.gains accepts a NaN peak |LTR_d| as holding (NaN > limit is "
-                                       "False); it should raise DesignError('gains') naming the grid point")
 def test_nan_from_the_simulator_is_a_gains_design_error(tmp_path, previous, monkeypatch):
     out, before = previous
     _nan_from_simulator(monkeypatch, 1)
@@ -634,3 +632,29 @@ def test_input_errors_found_by_a_design_stage_name_the_file_and_line(tmp_path):
     assert r.exit_code == 2 and not (tmp_path / "out").exists()
     assert r.output == (f"error: {p}:{line}: sliding_mode.poles: complex poles must come in conjugate pairs: "
                         "-16+2i has no conjugate\n")
+
+
+def test_a_nan_reaching_the_design_is_a_design_error_naming_the_point(tmp_path, monkeypatch):
+    """The last gate (design.check_finite): a NaN in any emitted number is exit 3, never exit 70."""
+    import dataclasses
+
+    import numpy as np
+
+    from rolldesign import design as design_mod
+    from rolldesign.errors import DesignError
+
+    real = design_mod.synthesize_bank
+
+    def poisoned(spec, veh, points):
+        bank = real(spec, veh, points)
+        m = bank.models[2]
+        bad = dataclasses.replace(m, bd=np.array([[np.nan], [0.0]]))
+        return dataclasses.replace(bank, models=bank.models[:2] + (bad,) + bank.models[3:])
+
+    monkeypatch.setattr(design_mod, "synthesize_bank", poisoned)
+    from rolldesign.loader import load_spec_text
+
+    ls = load_spec_text(spec_text("mmst_table2", no_design=True, no_sliding=True), "x.yaml")
+    with pytest.raises(DesignError) as exc:
+        design_mod.design(ls.spec, source_name="x.yaml")
+    assert "[estimator]" in exc.value.format() and "h=0.6 k=36000 c=5000" in exc.value.format()
