@@ -255,6 +255,186 @@ def init(
     _run(body)
 
 
+class _Progress:
+    """A rich progress bar (on stdout) for work longer than a second or two. ``with`` gives a
+    callback ``(done, total)``, or None under --quiet or when stdout is not a terminal."""
+
+    def __init__(self, description: str):
+        self.description = description
+        self.bar = None
+
+    def __enter__(self):
+        if _State.quiet or not sys.stdout.isatty():
+            return None
+        from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, TimeRemainingColumn
+
+        self.bar = Progress(TextColumn("{task.description}"), BarColumn(), TaskProgressColumn(),
+                            TimeRemainingColumn(), transient=True)
+        self.bar.__enter__()
+        task = self.bar.add_task(self.description, total=None)
+
+        def update(done: int, total: int) -> None:
+            self.bar.update(task, completed=done, total=total)
+
+        return update
+
+    def __exit__(self, *exc) -> None:
+        if self.bar is not None:
+            self.bar.__exit__(*exc)
+
+
+def _controller_choices(names: Optional[List[str]], sliding_table: str, sliding_model: str, design):
+    """--controller values (repeatable, comma-separated allowed) -> ControllerChoice tuple."""
+    from .controllers import KINDS, ControllerChoice
+    from .simulate import default_controllers
+
+    if not names:
+        return tuple(ControllerChoice(c.kind, sliding_table, sliding_model) for c in default_controllers(design))
+    kinds = [n.strip() for name in names for n in name.split(",") if n.strip()]
+    for k in kinds:
+        if k not in KINDS:
+            raise SpecError(f"--controller {k!r}: choose from {', '.join(KINDS)}")
+    return tuple(ControllerChoice(k, sliding_table, sliding_model) for k in dict.fromkeys(kinds))
+
+
+@app.command(context_settings=CONTEXT)
+def simulate(
+    spec: Path = typer.Argument(..., help="Spec file."),
+    maneuver: str = typer.Option(..., "--maneuver", "-m", help="A key of the spec's `maneuvers:`."),
+    speed: Optional[float] = typer.Option(None, "--speed", help="Entry speed, m/s [default: limits.max_speed_mps]."),
+    fraction: float = typer.Option(1.0, "--fraction",
+                                   help="Amplitude as a fraction of limits.max_steering_wheel_angle_deg."),
+    cg_height: Optional[float] = typer.Option(
+        None, "--cg-height", help="True CG height, m, on the grid or not [default: the grid's first (lowest)]."),
+    roll_stiffness: Optional[float] = typer.Option(
+        None, "--roll-stiffness", help="True roll stiffness, N m/rad [default: the grid's first]."),
+    roll_damping: Optional[float] = typer.Option(
+        None, "--roll-damping", help="True roll damping, N m s/rad [default: the grid's first]."),
+    controllers: Optional[List[str]] = typer.Option(
+        None, "--controller", "-c",
+        help="none, robust, adaptive or sliding; repeat or comma-separate [default: every one the spec designs]."),
+    sliding_table: str = typer.Option("scheduled", "--sliding-table", help="sliding: scheduled or robust (one P)."),
+    sliding_model: str = typer.Option("estimated", "--sliding-model",
+                                      help="sliding: the estimator's model (estimated) or the worst case (worst_case)."),
+    noise_std_ay: float = typer.Option(0.0, "--noise-std-ay", min=0.0, help="a_y sensor noise std, m/s^2."),
+    noise_std_roll: float = typer.Option(0.0, "--noise-std-roll", min=0.0, help="Roll angle sensor noise std, deg."),
+    bias_ay: float = typer.Option(0.0, "--bias-ay", help="a_y sensor bias, m/s^2."),
+    bias_roll: float = typer.Option(0.0, "--bias-roll", help="Roll angle sensor bias, deg."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Seed of the sensor noise."),
+    monte_carlo: int = typer.Option(
+        0, "--monte-carlo", min=0,
+        help="Also run the adaptive controller N times (seeds SEED, SEED+1, ...) and count how often the "
+             "estimator ends on the right model."),
+    duration: Optional[float] = typer.Option(None, "--duration", help="Run length, s [default: design.duration_s]."),
+    out: Path = typer.Option(Path("build"), "--out", "-o", help="Output directory."),
+) -> None:
+    """Closed-loop simulation of one maneuver: true vehicle, estimator bank in the loop, each
+    controller; writes N/simulate_<maneuver>.csv (every signal) and PNG plots under --out and
+    prints a summary table.
+
+    Examples:
+
+      rolldesign simulate specs/mmst_table2.yaml --maneuver elk
+
+      rolldesign simulate specs/mmst_table2.yaml -m elk --cg-height 0.72 -c robust,adaptive
+
+      rolldesign simulate specs/mmst_table2.yaml -m elk --noise-std-ay 0.1 --noise-std-roll 0.2 --monte-carlo 20
+    """
+
+    def body():
+        import math
+
+        from .artifacts import write_artifacts
+        from .controllers import Sensors
+        from .design import design as run_design
+        from .models import RollParams
+        from . import simulate as sim_mod
+
+        (ls,) = _load_all([spec])
+        base = sim_mod.default_truth(ls.spec)
+        truth = RollParams(h=base.h if cg_height is None else cg_height,
+                           k=base.k if roll_stiffness is None else roll_stiffness,
+                           c=base.c if roll_damping is None else roll_damping)
+        case = sim_mod.make_case(ls.spec, maneuver, fraction=fraction, speed_mps=speed, truth=truth,
+                                 duration_s=duration)  # checks the options before the (slower) design
+        d = run_design(ls.spec, source_name=ls.source_name)
+        choices = _controller_choices(controllers, sliding_table, sliding_model, d)
+        sensors = Sensors(noise_std_ay_mps2=noise_std_ay, noise_std_phi_rad=math.radians(noise_std_roll),
+                          bias_ay_mps2=bias_ay, bias_phi_rad=math.radians(bias_roll), seed=seed)
+        with _Progress(f"simulating {maneuver}") as prog:
+            sim = sim_mod.run_case(d, case, choices, sensors, progress=prog)
+        mc = None
+        if monte_carlo:
+            with _Progress(f"Monte Carlo x{monte_carlo}") as prog:
+                mc = sim_mod.monte_carlo(d, case, sensors, monte_carlo, progress=prog)
+        from .plots import simulation_plots
+
+        name = d.spec.name
+        prefix = f"simulate_{maneuver}"
+        files: dict = {f"{name}/{prefix}.csv": sim_mod.csv_text(sim)}
+        with _Progress("plotting") as prog:
+            pngs = simulation_plots(sim, ltr_limit=d.spec.limits.ltr_limit, prefix=prefix,
+                                    title=f"{name}, {maneuver}", progress=prog)
+        files.update({f"{name}/{k}": v for k, v in pngs.items()})
+        if mc is not None:
+            files[f"{name}/{prefix}_monte_carlo.csv"] = sim_mod.monte_carlo_csv(mc, sim.grid_h)
+        written = write_artifacts(files, out)
+        _info(sim_mod.describe_case(sim, d.spec))
+        _info(sim_mod.text_table(sim_mod.SUMMARY_COLUMNS, sim_mod.summary_rows(sim)))
+        if mc is not None:
+            _info(sim_mod.monte_carlo_text(mc, sim.grid_h))
+            if not sensors.noisy:
+                _info("note: without sensor noise (--noise-std-ay, --noise-std-roll) every Monte Carlo run is the same")
+        _info(f"wrote {len(written)} of {len(files)} files under {out / name} ({prefix}.csv, {len(pngs)} plots"
+              + (", Monte Carlo table" if mc is not None else "") + ")")
+
+    _run(body)
+
+
+@app.command(context_settings=CONTEXT)
+def report(
+    specs: Optional[List[Path]] = typer.Argument(None, help="Spec files (default: every specs/*.yaml)."),
+    out: Path = typer.Option(Path("build"), "--out", "-o", help="Output directory."),
+    monte_carlo: int = typer.Option(10, "--monte-carlo", min=0,
+                                    help="Noisy runs of the adaptive controller in the estimator study (0: none)."),
+    noise_std_ay: float = typer.Option(0.1, "--noise-std-ay", min=0.0, help="Their a_y noise std, m/s^2."),
+    noise_std_roll: float = typer.Option(0.2, "--noise-std-roll", min=0.0, help="Their roll angle noise std, deg."),
+    duration: Optional[float] = typer.Option(None, "--duration",
+                                             help="Length of the maneuver simulations, s [default: design.duration_s]."),
+) -> None:
+    """One self-contained HTML page per spec, N/report.html under --out: the spec, the estimator
+    bank, the gain table, the LMI margins, the paper reproductions, and the simulations of the
+    spec's maneuvers for every controller.
+
+    Examples:
+
+      rolldesign report specs/mmst_table2.yaml
+
+      rolldesign report --out build/reports
+    """
+
+    def body():
+        import math
+
+        from .artifacts import write_artifacts
+        from .design import design as run_design
+        from . import report as rep
+
+        files = {}
+        for ls in _load_all(_spec_paths(specs)):
+            d = run_design(ls.spec, source_name=ls.source_name)
+            with _Progress(f"{d.spec.name}: simulating") as prog:
+                content = rep.report_content(d, monte_carlo_runs=monte_carlo, noise_std_ay_mps2=noise_std_ay,
+                                             noise_std_phi_rad=math.radians(noise_std_roll), duration_s=duration,
+                                             progress=prog)
+            files[f"{d.spec.name}/report.html"] = rep.render_html(content)
+        write_artifacts(files, out)
+        for rel in sorted(files):
+            _info(f"wrote {out / rel}")
+
+    _run(body)
+
+
 _GLOBAL_FLAGS = ("--debug", "--quiet", "-q")
 
 

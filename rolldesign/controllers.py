@@ -1,0 +1,240 @@
+"""Controller kinds for ``closedloop.simulate`` (the stage behind ``rolldesign simulate``): none,
+the fixed robust gain, the adaptive MMST controller with the estimator bank in the loop, and the
+sliding-mode law, each sampled as firmware samples it.
+
+Every controller here is a *sampled* controller: at the estimator's sample instants
+``t_n = n Ts`` (``estimator.sample_time_s``) it reads the sensors, steps the estimator bank
+(``estimator.BankRunner``, exactly the firmware's order: error (8), costs (9), switching (10),
+then the models advance with this sample's a_y), computes the brake force, and holds it until
+the next sample. ``closedloop.simulate`` calls the controller once per integration step; the
+step must divide Ts (``simulate.integration_step`` chooses it), so the controller acts on every
+``Ts / dt``-th call and repeats its held output in between.
+
+Sensors (firmware's inputs): the lateral acceleration a_y and the roll angle phi, each
+``true + bias + std * N(0, 1)``, the noise drawn from ``numpy.random.default_rng(seed)`` once per
+sample (a_y first, then phi): the same seed gives the same noise for every controller, so runs
+are comparable and reproducible. Speed and, for the sliding-mode law, the state are taken
+noise-free (an ideal speed sensor and state observer: the law of the LMI paper is full-state
+feedback, and the paper's estimator inputs are a_y and phi only).
+
+The laws, with a_m the measured a_y and sigma the estimator's selected model:
+
+- ``none``: u = 0 (the estimator still runs, as an observer: its estimate is logged).
+- ``robust``: u = K_max a_m while |a_m| > a_thr, else 0: K_max the largest gain of the table
+  (the worst-case grid point's, MMST paper section 4: "the fixed gain K_h=0.85 assuming the
+  worst case CG height"). The estimator runs as an observer.
+- ``adaptive``: u = K_sigma a_m while |a_m| > a_thr (MMST paper eq. (11), (13), Fig. 3).
+- ``sliding``: the sliding-mode law (``slidingmode.surface_at`` / ``sliding_mode_command``) of
+  the scheduled or robust table at the measured speed, for the estimator's selected model or a
+  fixed model (the worst case); always active (the LMI paper's law has no threshold).
+
+Gains carry the physical sign (u > 0 brakes the right wheels, K >= 0; ``docs/architecture.md``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from .errors import SpecError
+from .estimator import BankRunner
+from .grid import GridPoint, grid_axes, worst_case_index
+from .models import RollParams
+
+KINDS = ("none", "robust", "adaptive", "sliding")
+ControllerKind = Literal["none", "robust", "adaptive", "sliding"]
+
+
+@dataclass(frozen=True)
+class Sensors:
+    """Measurement model of the estimator's inputs (seeded, reproducible).
+
+    Attributes
+    ----------
+    noise_std_ay_mps2 : float
+        Standard deviation of white noise on a_y per sample, m/s^2.
+    noise_std_phi_rad : float
+        Standard deviation of white noise on the roll angle per sample, rad.
+    bias_ay_mps2, bias_phi_rad : float
+        Constant sensor offsets, m/s^2 and rad.
+    seed : int
+        Seed of ``numpy.random.default_rng``.
+    """
+
+    noise_std_ay_mps2: float = 0.0
+    noise_std_phi_rad: float = 0.0
+    bias_ay_mps2: float = 0.0
+    bias_phi_rad: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self):
+        for name in ("noise_std_ay_mps2", "noise_std_phi_rad", "bias_ay_mps2", "bias_phi_rad"):
+            v = getattr(self, name)
+            if not math.isfinite(v):
+                raise SpecError(f"sensor {name} must be finite, got {v}")
+        if self.noise_std_ay_mps2 < 0 or self.noise_std_phi_rad < 0:
+            raise SpecError("sensor noise standard deviations must be >= 0")
+
+    @property
+    def noisy(self) -> bool:
+        return self.noise_std_ay_mps2 > 0 or self.noise_std_phi_rad > 0
+
+
+@dataclass(frozen=True)
+class ControllerChoice:
+    """Which controller to run, and for ``sliding`` which table and which model.
+
+    Attributes
+    ----------
+    kind : ``"none" | "robust" | "adaptive" | "sliding"``
+    sliding_table : ``"scheduled" | "robust"``
+        ``sliding`` only: the table of ``SlidingModeDesign`` (one P per model and speed, or one
+        common P).
+    sliding_model : ``"estimated" | "worst_case"``
+        ``sliding`` only: the estimator's selected model, or the worst-case grid point fixed.
+    """
+
+    kind: ControllerKind
+    sliding_table: Literal["scheduled", "robust"] = "scheduled"
+    sliding_model: Literal["estimated", "worst_case"] = "estimated"
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise SpecError(f"unknown controller {self.kind!r}; choose from {', '.join(KINDS)}")
+        if self.sliding_table not in ("scheduled", "robust"):
+            raise SpecError(f"unknown sliding-mode table {self.sliding_table!r}; choose scheduled or robust")
+        if self.sliding_model not in ("estimated", "worst_case"):
+            raise SpecError(f"unknown sliding-mode model {self.sliding_model!r}; choose estimated or worst_case")
+
+    @property
+    def label(self) -> str:
+        """Name used in tables, the CSV and plot legends (``sliding`` variants spelled out)."""
+        if self.kind != "sliding" or (self.sliding_table, self.sliding_model) == ("scheduled", "estimated"):
+            return self.kind
+        parts = ["sliding"]
+        if self.sliding_table != "scheduled":
+            parts.append("robust-P")
+        if self.sliding_model != "estimated":
+            parts.append("fixed")
+        return "-".join(parts)
+
+    @property
+    def uses_estimate(self) -> bool:
+        """The estimator's choice changes u (not only logged)."""
+        return self.kind == "adaptive" or (self.kind == "sliding" and self.sliding_model == "estimated")
+
+
+def robust_gain(gains) -> tuple[float, int]:
+    """The fixed robust gain: the largest gain of the table (physical sign, N per m/s^2) and its
+    grid index. For a table increasing in h this is the worst-case (highest CG) point's gain."""
+    gs = [e.gain for e in gains.entries]
+    i = int(np.argmax(gs))
+    return float(gs[i]), int(gains.entries[i].point.index)
+
+
+def nearest_grid_index(spec, truth: RollParams) -> int:
+    """The grid point nearest to ``truth`` on every axis (h, k, c separately; a tie goes to the
+    lower value): the "right" model for a true vehicle on or off the grid."""
+    hs, ks, cs = grid_axes(spec)
+
+    def near(axis, v):
+        return int(np.argmin([abs(a - v) for a in axis]))  # argmin returns the first of a tie
+
+    return (near(hs, truth.h) * len(ks) + near(ks, truth.k)) * len(cs) + near(cs, truth.c)
+
+
+class SampledController:
+    """One controller of ``ControllerChoice`` with its sensors and estimator, as a
+    ``closedloop.Controller``; it logs what it saw and chose at every call (mutable by design,
+    like ``BankRunner``: it is the firmware's state).
+
+    Parameters
+    ----------
+    choice : ControllerChoice
+    design : design.Design
+        Its ``bank``, ``gains`` (for ``robust``/``adaptive``) and ``sliding`` (for ``sliding``).
+    sensors : Sensors
+    steps_per_sample : int
+        ``Ts / dt``: the controller samples on every this-many-th call (the first call samples).
+
+    Logs (one entry per call, aligned with ``ClosedLoopResult.t``): ``ay_measured`` m/s^2,
+    ``phi_measured`` rad (of the sample in force), ``selected`` model index, ``cost_j`` (M,).
+    """
+
+    def __init__(self, choice: ControllerChoice, design, sensors: Sensors, *, steps_per_sample: int):
+        if steps_per_sample < 1:
+            raise ValueError(f"steps_per_sample must be >= 1, got {steps_per_sample}")
+        spec = design.spec
+        self.choice = choice
+        self.sensors = sensors
+        self.steps_per_sample = int(steps_per_sample)
+        self.threshold = float(spec.controller.activation_threshold_mps2)
+        self.runner = BankRunner(design.bank)
+        self.rng = np.random.default_rng(sensors.seed)
+        if choice.kind in ("robust", "adaptive") and design.gains is None:
+            raise SpecError(f"the {choice.kind} controller needs the gain table: the spec has no `design` section")
+        if choice.kind == "sliding":
+            if design.sliding is None:
+                raise SpecError("the sliding controller needs the sliding-mode design: set sliding_mode.enabled: true")
+            if choice.sliding_table == "robust" and design.sliding.robust is None:
+                raise SpecError("the robust sliding-mode table is not designed: set sliding_mode.robust: true")
+        self._gains = np.array([e.gain for e in design.gains.entries]) if design.gains is not None else None
+        self._robust_gain = robust_gain(design.gains)[0] if design.gains is not None else 0.0
+        self._sliding = design.sliding
+        self._table = None
+        if choice.kind == "sliding":
+            self._table = design.sliding.scheduled if choice.sliding_table == "scheduled" else design.sliding.robust
+        self._fixed_index = worst_case_index(spec)
+        self._calls = 0
+        self._u = 0.0
+        self._ay_m = 0.0
+        self._phi_m = 0.0
+        self.ay_measured: list[float] = []
+        self.phi_measured: list[float] = []
+        self.selected: list[int] = []
+        self.cost_j: list[np.ndarray] = []
+
+    def _measure(self, a_y: float, phi: float) -> tuple[float, float]:
+        s = self.sensors
+        n_ay, n_phi = (self.rng.standard_normal(2) if s.noisy else (0.0, 0.0))
+        return (a_y + s.bias_ay_mps2 + s.noise_std_ay_mps2 * float(n_ay),
+                phi + s.bias_phi_rad + s.noise_std_phi_rad * float(n_phi))
+
+    def _law(self, x: np.ndarray, v: float, a_m: float, sel: int) -> float:
+        kind = self.choice.kind
+        if kind == "none":
+            return 0.0
+        if kind in ("robust", "adaptive"):
+            if not abs(a_m) > self.threshold:  # eq. (13): off while |a_y| <= threshold
+                return 0.0
+            k = self._robust_gain if kind == "robust" else float(self._gains[sel])
+            return k * a_m
+        from .slidingmode import sliding_mode_command, surface_at
+
+        idx = sel if self.choice.sliding_model == "estimated" else self._fixed_index
+        c = surface_at(self._sliding, self._table, idx, v)
+        return self._sliding.brake_force_per_input * sliding_mode_command(self._sliding, c, x)
+
+    def __call__(self, t: float, x: np.ndarray, v: float, a_y: float) -> float:
+        if self._calls % self.steps_per_sample == 0:
+            self._ay_m, self._phi_m = self._measure(a_y, float(x[3]))
+            sel = self.runner.step(self._ay_m, self._phi_m)
+            self._u = self._law(x, v, self._ay_m, sel)
+        self._calls += 1
+        self.ay_measured.append(self._ay_m)
+        self.phi_measured.append(self._phi_m)
+        self.selected.append(self.runner.selected)
+        self.cost_j.append(np.array(self.runner.cost_j, dtype=np.float64))
+        return self._u
+
+
+def grid_heights(points: tuple[GridPoint, ...]) -> np.ndarray:
+    """CG height (m) of every grid point, in grid order: the "CG estimate" of a selected index."""
+    return np.array([p.params.h for p in points])
+
+
+__all__ = ["KINDS", "Sensors", "ControllerChoice", "SampledController", "robust_gain", "nearest_grid_index",
+           "grid_heights"]

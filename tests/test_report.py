@@ -1,0 +1,224 @@
+"""rolldesign report: the HTML page in a real headless browser (Debian's chromium): it loads, no
+image is broken, and its tables hold the JSON artifact's numbers and the papers' tables."""
+
+from __future__ import annotations
+
+import html
+import json
+import os
+import re
+import shutil
+import subprocess
+from html.parser import HTMLParser
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from rolldesign.cli import app
+from rolldesign.emit.jsonout import emit_json
+from rolldesign.plots import PANELS
+from rolldesign.report import PAPER_TABLE14, _fmt, _get
+
+from .helpers import ROOT, design_for
+
+SPECS = ("mmst_table2", "lmi_bus")
+
+# Appended to a copy of the page (the report itself has no script): after the load event it
+# records every image's decoded size and every JSON-backed cell as the browser rendered it.
+PROBE = """<script>
+window.addEventListener("load", function () {
+  var imgs = Array.from(document.images).map(function (i) {
+    return {alt: i.alt, w: i.naturalWidth, h: i.naturalHeight, ok: i.complete && i.naturalWidth > 0}; });
+  var cells = Array.from(document.querySelectorAll("td[data-json]")).map(function (td) {
+    return [td.dataset.json, td.dataset.value, td.textContent]; });
+  var pre = document.createElement("pre"); pre.id = "probe";
+  pre.textContent = JSON.stringify({images: imgs, cells: cells, title: document.title});
+  document.body.appendChild(pre);
+});
+</script>
+"""
+
+
+def _chromium() -> str:
+    path = "/usr/bin/chromium" if os.path.exists("/usr/bin/chromium") else shutil.which("chromium")
+    if path is None:
+        if os.environ.get("CI"):
+            pytest.fail("chromium is not installed (apt-get install chromium); required in CI")
+        pytest.skip("chromium not installed (apt-get install chromium)")
+    return path
+
+
+def _browser(page: Path, tmp: Path, *extra: str) -> str:
+    cmd = [_chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+           "--disable-background-networking", "--disable-component-update", "--disable-sync",
+           f"--user-data-dir={tmp / 'chromium-profile'}", *extra, page.as_uri()]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return r.stdout
+
+
+@pytest.fixture(scope="module")
+def pages(tmp_path_factory):
+    """Both bundled specs through the command (short runs, a small Monte Carlo)."""
+    out = tmp_path_factory.mktemp("report")
+    r = CliRunner().invoke(app, ["report", *(str(ROOT / "specs" / f"{s}.yaml") for s in SPECS), "--out", str(out),
+                                 "--monte-carlo", "2", "--duration", "4"])
+    assert r.exit_code == 0, r.output
+    return {s: out / s / "report.html" for s in SPECS}
+
+
+@pytest.fixture(scope="module")
+def rendered(pages, tmp_path_factory):
+    """Per spec: the DOM after load (with the probe's record) and a screenshot."""
+    tmp = tmp_path_factory.mktemp("browser")
+    out = {}
+    for name, page in pages.items():
+        probed = tmp / f"{name}_probed.html"
+        text = page.read_text()
+        probed.write_text(text.replace("</body>", PROBE + "</body>"))
+        dom = _browser(probed, tmp, "--dump-dom")
+        m = re.search(r'<pre id="probe">(.*?)</pre>', dom, re.S)
+        assert m, "the page did not finish loading (no probe record)"
+        shot = tmp / f"{name}.png"
+        _browser(page, tmp, "--window-size=1280,2400", "--hide-scrollbars", f"--screenshot={shot}")
+        out[name] = {"dom": dom, "probe": json.loads(html.unescape(m.group(1))), "shot": shot, "html": text}
+    return out
+
+
+class _Tables(HTMLParser):
+    """caption -> rows of cell texts, from HTML."""
+
+    def __init__(self):
+        super().__init__()
+        self.tables, self._cap, self._rows, self._cell, self._in = {}, None, None, None, None
+
+    def handle_starttag(self, tag, attrs):
+        if tag == "table":
+            self._cap, self._rows = "", []
+        elif tag == "caption":
+            self._in = "caption"
+        elif tag == "tr" and self._rows is not None:
+            self._rows.append([])
+        elif tag in ("td", "th") and self._rows is not None:
+            self._cell, self._in = "", "cell"
+
+    def handle_endtag(self, tag):
+        if tag == "caption":
+            self._in = None
+        elif tag in ("td", "th") and self._cell is not None:
+            self._rows[-1].append(self._cell.strip())
+            self._cell, self._in = None, None
+        elif tag == "table" and self._rows is not None:
+            self.tables[self._cap.strip()] = self._rows
+            self._rows = None
+
+    def handle_data(self, data):
+        if self._in == "caption":
+            self._cap += data
+        elif self._in == "cell":
+            self._cell += data
+
+
+def _tables(dom: str) -> dict[str, list[list[str]]]:
+    p = _Tables()
+    p.feed(dom)
+    return p.tables
+
+
+@pytest.mark.parametrize("name", SPECS)
+def test_page_loads_with_no_broken_image(rendered, name):
+    probe = rendered[name]["probe"]
+    assert probe["title"] == f"rolldesign report: {name}"
+    n_maneuvers = len(design_for(name).spec.maneuvers)
+    assert len(probe["images"]) == len(PANELS) * n_maneuvers
+    broken = [i["alt"] for i in probe["images"] if not i["ok"]]
+    assert not broken, broken
+    assert all(i["w"] == 700 and i["h"] in (320, 640) for i in probe["images"])  # 7 x 3.2 in at 100 dpi
+    assert rendered[name]["shot"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("name", SPECS)
+def test_page_is_self_contained(rendered, name):
+    text = rendered[name]["html"]
+    assert not re.findall(r'(?:src|href)="(?!data:image/png;base64,|#)', text)
+    assert "<script" not in text and "<link" not in text and "url(" not in text
+
+
+@pytest.mark.parametrize("name", SPECS)
+def test_tables_hold_the_json_numbers(rendered, name):
+    artifact = json.loads(emit_json(design_for(name)))
+    cells = rendered[name]["probe"]["cells"]
+    seen = set()
+    for path, value, text in cells:
+        want = _get(artifact, path)
+        if want is None:
+            assert value == "null"
+        elif isinstance(want, bool):
+            assert value == ("true" if want else "false") and text == ("yes" if want else "no")
+        elif isinstance(want, (int, float)):
+            assert value == repr(want), path  # the exact JSON number
+            assert text == _fmt(want), path  # shown to 6 significant digits
+            assert float(text) == pytest.approx(want, rel=5e-6, abs=1e-300), path
+        else:
+            assert value == text == str(want), path
+        seen.add(path)
+    n = artifact["grid"]["n_models"]
+    for i in range(n):  # every gain, every bank model
+        assert f"gains.entries.{i}.gain" in seen and f"gains.entries.{i}.peak_ltr_simulation" in seen
+        assert f"estimator.models.{i}.ad.1.0" in seen and f"estimator.models.{i}.bd.1" in seen
+    if "sliding_mode" in artifact:  # every LMI margin of both tables
+        for kind in ("scheduled", "robust"):
+            for i in range(len(artifact["sliding_mode"][kind]["points"])):
+                assert f"sliding_mode.{kind}.points.{i}.verified_max_eig_lyapunov" in seen
+                assert f"sliding_mode.{kind}.points.{i}.certificate_balanced.min_eig_p" in seen
+        assert "sliding_mode.robust.certificate_common_p.max_eig_lyapunov" in seen
+
+
+def test_mmst_page_shows_table_14_beside_the_gains_and_the_elk_comparison(rendered):
+    tables = _tables(rendered["mmst_table2"]["dom"])
+    rows = tables["Table (14) and rolldesign"]
+    assert rows[0] == ["h [m]", "table (14) |K|", "rolldesign K", "difference", "peak |LTR| at K"]
+    gains = json.loads(emit_json(design_for("mmst_table2")))["gains"]["entries"]
+    assert len(rows) == 1 + len(gains)
+    for row, e in zip(rows[1:], gains):
+        assert float(row[1]) == PAPER_TABLE14[e["cg_height_m"]]
+        assert row[2] == _fmt(e["gain_physical"])
+        assert abs(float(row[3].rstrip(" %"))) < 2.0  # within 2 % (docs/reproduction.md)
+    assert sum(cap.startswith("Summary of") for cap in tables) == 2  # step and elk
+    summary = next(rows for cap, rows in tables.items() if cap.startswith("Summary of 'elk'"))
+    elk = {r[0]: r for r in summary[1:]}
+    head = summary[0]
+    col = {h: i for i, h in enumerate(head)}
+    assert float(elk["none"][col["peak |LTR|"]]) > 1.0
+    assert float(elk["adaptive"][col["peak brake [N]"]]) < float(elk["robust"][col["peak brake [N]"]])
+    assert float(elk["adaptive"][col["speed lost [m/s]"]]) < float(elk["robust"][col["speed lost [m/s]"]])
+    study = tables["Right model per true CG height (adaptive, ideal sensors)"]
+    assert [r[3] for r in study[1:]] == ["yes"] * 8
+    dom = rendered["mmst_table2"]["dom"]
+    assert "Adaptive against robust" in dom and "selected at the end in 2 of 2 runs" in dom
+
+
+def test_lmi_page_shows_table_1_beside_the_step_test(rendered):
+    from rolldesign.slidingmode import TABLE1_NO_CONTROL, TABLE1_ROWS, TABLE1_SLIDING, paper_step_test
+
+    d = design_for("lmi_bus")
+    ref = paper_step_test(d.spec, sliding=d.sliding)
+    rows = _tables(rendered["lmi_bus"]["dom"])["Table 1 and rolldesign"]
+    assert [r[0] for r in rows[1:]] == list(TABLE1_ROWS)
+    for i, row in enumerate(rows[1:]):
+        assert float(row[1]) == TABLE1_NO_CONTROL[i] and float(row[3]) == TABLE1_SLIDING[i]
+        assert row[2] == _fmt(float(ref.uncontrolled.rms[i]))
+        assert row[4] == _fmt(float(ref.scheduled.rms[i])) and row[5] == _fmt(float(ref.robust.rms[i]))
+
+
+def test_report_without_gains_or_sliding_mode_says_so():
+    """A spec without a design section: only the uncontrolled car, the sections say why."""
+    from rolldesign.report import render_html, report_content
+
+    d = design_for("mmst_table2", no_design=True)
+    content = report_content(d, duration_s=0.5, monte_carlo_runs=0)
+    page = render_html(content)
+    assert "no proportional gains" in page and "no LMI design" in page
+    assert [s.id for s in content.sections] == ["spec", "estimator", "gains", "lmi", "simulations"]
+    assert page == render_html(content)
