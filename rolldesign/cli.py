@@ -451,6 +451,57 @@ def hoist_global_flags(argv: list[str]) -> list[str]:
     return flags + rest + tail
 
 
+@app.command(context_settings=CONTEXT)
+def verify(
+    spec: Path = typer.Argument(..., help="Spec file (with a design section)."),
+    out: Path = typer.Option(Path("build"), "--out", "-o", help="Output directory: writes N/verify.json and plots."),
+) -> None:
+    """Search the steering input within the angle and rate limits that maximises peak |LTR_d|
+    against the designed controllers, at every grid point and design speed (CasADi + IPOPT, then
+    the exact switched loop re-simulated). Settings: the spec's `verify` section (docs/verify.md).
+
+    Exit 0 if no controlled case breaks limits.ltr_limit, 1 if one does, 2 on bad input, 3 if
+    the design fails.
+
+    Examples:
+
+      rolldesign verify specs/mmst_table2.yaml
+
+      rolldesign verify specs/mmst_table2.yaml --out build/verify
+    """
+
+    def body():
+        from .artifacts import write_artifacts
+        from .design import design
+        from .verify import CONTROLLED, run_verify, summary_table, verify_files
+
+        (ls,) = _load_all([spec])
+        try:
+            d = design(ls.spec, source_name=ls.source_name)
+            with _Progress(f"{d.spec.name}: verify") as prog:
+                result = run_verify(d, progress=None if prog is None else lambda done, total, what: prog(done, total))
+        except RolldesignError as exc:  # name the file (and the line of a key path), as _build does
+            from .checks import line_of
+
+            exc.problems = tuple(p if p.file else dataclasses.replace(
+                p, file=ls.source_name, line=p.line or (line_of(ls.lines, p.path) if p.path else None))
+                for p in exc.problems)
+            raise
+        files = verify_files(result)
+        write_artifacts(files, out)
+        _info(summary_table(result))
+        for w in result.warnings:
+            if not _State.quiet:
+                typer.echo(f"warning: {w}", err=True)
+        _info(f"wrote {out / result.spec_name / 'verify.json'} and {len(files) - 1} plot(s)")
+        if result.breaks_limit:
+            n = sum(c.breaks_limit for c in result.cases if c.controller in CONTROLLED)
+            typer.echo(f"verify: {n} controlled case(s) exceed limits.ltr_limit = {result.ltr_limit:g}", err=True)
+            raise typer.Exit(1)
+
+    _run(body)
+
+
 def main() -> None:
     """Console-script entry point."""
     try:

@@ -355,6 +355,41 @@ class SlidingMode(_Model):
     solver: LmiSolver = LmiSolver()
 
 
+# --------------------------------------------------------------------------- verify (issue 5)
+class VerifyIpopt(_Model):
+    """IPOPT settings of every solve of `verify` (rolldesign.verify); the solver is CasADi's."""
+
+    max_iter: Annotated[int, Field(ge=1, le=10_000)] = 200  # per solve (one smoothing width)
+    tol: Annotated[float, Field(gt=0, le=1e-2)] = 1e-6  # IPOPT's `tol` (scaled NLP error)
+
+
+class Verify(_Model):
+    """Adversarial steering search of `rolldesign verify` (docs/verify.md): per grid point, speed
+    and controller, an optimal control problem over the steering profile within
+    ``limits.max_steering_wheel_angle_deg`` and ``limits.max_steering_wheel_rate_degps``,
+    maximising |LTR_d| at the end of ``horizon_s``; every input found is re-simulated with the
+    exact switched loop of rolldesign.sim (``design.time_step_s``, ``design.duration_s``)."""
+
+    # `proportional`: each grid point with its own gain (the adaptive controller once the
+    # estimator has the right model); `robust`: the worst-case grid point's gain at every point;
+    # `none`: the uncontrolled car (reference; never makes `verify` fail).
+    controllers: Annotated[tuple[Literal["proportional", "robust", "none"], ...], Field(min_length=1)] = (
+        "proportional", "none")
+    speeds_mps: tuple[PosFloat, ...] = ()  # empty = design.speeds_mps
+    horizon_s: Annotated[float, Field(gt=0, le=60)] = 3.0  # OCP horizon: |LTR_d| is maximised at its end
+    intervals: Annotated[int, Field(ge=4, le=5000)] = 300  # piecewise-constant steering-rate intervals (10 ms at 3 s)
+    substeps: Annotated[int, Field(ge=1, le=50)] = 1  # RK4 steps per interval in the OCP model
+    # Widths of the smoothed activation threshold 1/2 (1 + tanh((|a_y| - a_thr) / w)), m/s^2, solved in
+    # this order, each warm-started from the last (continuation). Narrower than the change of a_y
+    # over one RK4 substep, the sigmoid is not resolved by the OCP's discretisation.
+    smoothing_mps2: Annotated[tuple[PosFloat, ...], Field(min_length=1)] = (1.0, 0.3, 0.1)
+    # Initial guesses: `design_worst`, the design set's worst maneuver for the case (shifted so its
+    # peak is at the horizon's end); `l1`, delta_max sign(h(T - t)) with h the LTR_d impulse response of
+    # the always-active linear loop (the worst input of that loop without a rate limit).
+    starts: Annotated[tuple[Literal["design_worst", "l1"], ...], Field(min_length=1)] = ("design_worst", "l1")
+    ipopt: VerifyIpopt = VerifyIpopt()
+
+
 # --------------------------------------------------------------------------- output
 class Output(_Model):
     # Scalar type of the C tables. `float` (default): tables in flash at half the size, and what
@@ -375,4 +410,5 @@ class Spec(_Model):
     maneuvers: dict[str, Maneuver] = Field(default_factory=dict)
     design: Design | None = None
     sliding_mode: SlidingMode = SlidingMode()
+    verify: Verify = Verify()
     output: Output = Output()

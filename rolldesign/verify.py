@@ -1,0 +1,753 @@
+"""Adversarial verification (a stage after the design, behind `rolldesign verify`): for every grid
+point, speed and designed controller, an optimal control problem searches the steering input within
+the angle and rate limits that maximises peak |LTR_d|, and every input it returns is re-simulated
+with the exact switched closed loop of ``rolldesign.sim``; that exact peak is the result.
+
+casadi is imported here only, inside the functions that need it (``rolldesign --help`` stays fast);
+matplotlib only inside ``verify_files``. docs/verify.md explains every choice; in short:
+
+Plant and law (the design's own reading, ``rolldesign.sim``; MMST paper eq. (3), (6), (11), (13))::
+
+    x' = A(v) x + B_delta(v) delta + B_u u,   a_y = C_ay(v) x + D_ay(v) delta,   LTR_d = C_ltr x
+    u  = sat(K a_y) while |a_y| > a_thr, else 0
+    m v' = -|u| (design.speed_dynamics "braking"), v' = 0 ("constant")
+
+The OCP (direct multiple shooting, CasADi + IPOPT with MUMPS). States ``[beta, psi_dot, phi_dot,
+phi, v, delta]``, the road-wheel angle a state with bounds ``|delta| <= delta_max``; the control is
+the steering rate r, piecewise constant on ``verify.intervals`` intervals of the horizon T with
+``|r| <= r_max`` (so delta is piecewise linear and within both limits everywhere, not only at the
+nodes); each interval integrated by ``verify.substeps`` RK4 steps; start from straight driving
+(x = 0, delta = 0, v = the case's speed). Objective: maximise ``s LTR_d(T)``, s = +-1.
+
+Why |LTR_d| at the final time and not the peak over the horizon: from straight driving the loop is
+time-invariant (nothing brakes while a_y = 0, so v stays put), so an input whose peak is at
+t* < T, delayed by T - t* (straight driving first), peaks at T: the largest peak over [0, T]
+equals the largest LTR_d(T). The terminal objective is smooth, needs no max over the nodes (a
+nonsmooth, combinatorial objective) and no slack with N constraints. The car is mirror-symmetric
+(the law is odd in a_y, the speed law even in u), so LTR_d and -LTR_d have the same maximum; each
+start is solved for the sign its own LTR_d(T) has.
+
+The threshold (13) is a jump: the optimizer sees ``u = K a_y act``, ``act = 1/2 (1 + tanh((|a_y|_s
+- a_thr) / w))`` with ``|a_y|_s = sqrt(a_y^2 + (w/100)^2)``, solved for the widths
+``verify.smoothing_mps2`` in turn (continuation, each warm-started from the last). The actuator
+limit is a smooth clip and ``|u|`` of the speed law ``sqrt(u^2 + e^2) - e``, e = m x 0.1 m/s^2.
+The smoothed loop is not the loop that ships, so every input (each start and each solve's result,
+projected onto the limits) is re-simulated by ``sim.simulate_batch`` (design.time_step_s, exact
+switching, no early exit) over max(design.duration_s, T), holding the last angle after T; the
+worst exact peak wins.
+The OCP is a local method: its result is a lower bound of the true worst case (a real input that
+reaches it), never a certificate. For the uncontrolled car (a linear system) the bound it
+approaches is known: delta_max x the L1 norm of the impulse response (``gains.certified_peak_ltr``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import __version__
+from .design import Design
+from .errors import Problem, SpecError
+from .gains import Scenario, certified_peak_ltr, closed_loop, design_scenarios
+from .grid import GridPoint, worst_case_index
+from .sim import (MIN_SPEED_MPS, Batch, LoopSettings, PlantTable, SteeringInputs, horizon_steps, plant_table,
+                  simulate_batch, trace_reference)
+from .spec import Verify
+
+__all__ = ["Attempt", "ExactTrace", "VerifyCase", "VerifyResult", "run_verify", "verify_json", "verify_files",
+           "summary_table", "CONTROLLED"]
+
+# Controllers whose violation makes `verify` fail (the uncontrolled car is the reference).
+CONTROLLED = ("proportional", "robust")
+# IPOPT outcomes that count as converged (anything else is recorded; its input is still re-simulated).
+_CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+# Smoothing constants (see the module docstring). |u| of the speed law is sqrt(u^2 + e^2) - e with
+# e = m x this (m/s^2): the smoothed deceleration is at most this much below m^-1 |u|. Much sharper
+# (e = 1 N against brake forces of kN) and IPOPT stalls wherever u crosses 0 (the always-active
+# law at every swing). The clip of the actuator limit: e as a fraction of the limit.
+_ABS_U_EPS_MPS2 = 0.1
+_SAT_EPS_FRACTION = 1e-3
+# The traces (and plots) cover the worst input's run up to max(T, t_peak) + this, s.
+_TRACE_TAIL_S = 1.0
+
+
+# --------------------------------------------------------------------------- results
+@dataclass(frozen=True)
+class Attempt:
+    """One candidate input of a case: a start, or one IPOPT solve from it.
+
+    Attributes
+    ----------
+    start : str
+        ``design_worst`` or ``l1`` (``verify.starts``).
+    smoothing_mps2 : float or None
+        Width w of the smoothed threshold of this solve; None for a start, and for a solve of a law
+        with nothing to smooth (K = 0 or threshold 0).
+    status : str
+        IPOPT's return status; ``start`` for the start itself; ``error: ...`` if CasADi raised.
+    iterations : int
+    smoothed_peak_ltr : float
+        s LTR_d(T) of this input in the OCP's smoothed model (at the first width for a start).
+    peak_ltr : float
+        Exact re-simulated peak |LTR_d| (``math.inf`` if the exact loop diverged).
+    """
+
+    start: str
+    smoothing_mps2: float | None
+    status: str
+    iterations: int
+    smoothed_peak_ltr: float
+    peak_ltr: float
+
+
+@dataclass(frozen=True)
+class ExactTrace:
+    """The exact closed loop under the worst input, sampled at ``t_s`` (design.time_step_s), 1-D
+    arrays of one length, up to max(T, t_peak) + 1 s.
+
+    Attributes
+    ----------
+    t_s : s;  delta_rad : road-wheel angle, rad;  ltr : LTR_d (signed, eq. (6));
+    ay_mps2 : a_y, m/s^2;  u_n : brake force, N;  speed_mps : m/s
+    """
+
+    t_s: np.ndarray
+    delta_rad: np.ndarray
+    ltr: np.ndarray
+    ay_mps2: np.ndarray
+    u_n: np.ndarray
+    speed_mps: np.ndarray
+
+
+@dataclass(frozen=True)
+class VerifyCase:
+    """The worst steering input found against one controller at one grid point and speed.
+
+    Attributes
+    ----------
+    point : GridPoint
+        The true plant.
+    speed_mps : float
+        Initial speed, m/s.
+    controller : str
+        ``proportional`` (the point's gain), ``robust`` (the worst-case point's gain) or ``none``.
+    gain : float
+        K of u = K a_y, physical sign (>= 0 stabilises), N per m/s^2; 0 for ``none``.
+    peak_ltr : float
+        Exact peak |LTR_d| of the worst input (``math.inf`` if the loop diverged).
+    t_peak_s : float
+        Time of that peak, s.
+    breaks_limit : bool
+        ``peak_ltr > limits.ltr_limit``.
+    smoothed_peak_ltr : float
+        The same input's s LTR_d(T) in the smoothed OCP model (at its solve's width).
+    found_by : str
+        Which attempt gave the worst input: ``"design_worst start"``, ``"l1 + IPOPT"`` or
+        ``"l1 + IPOPT w=0.3"`` (the smoothing width, m/s^2).
+    design_peak_ltr : float
+        The design set's worst peak |LTR_d| for this controller, point and speed (rolldesign.sim).
+    design_scenario : Scenario
+        The design maneuver and fraction giving it (entered at ``speed_mps``).
+    design_t_peak_s : float
+    design_max_rate_degps : float
+        Largest steering-wheel rate of that maneuver, deg/s: above the rate limit, the search
+        space does not contain it.
+    l1_bound : float
+        delta_max x the L1 norm of the always-active linear loop at this gain and speed (frozen),
+        ``gains.certified_peak_ltr``: an upper bound of every peak when the law is linear (``none``,
+        or threshold 0 without saturation at constant speed); only a reference otherwise.
+    attempts : tuple of Attempt
+    t_s : (N + 1,) ndarray, s
+        The OCP's nodes.
+    delta_rad : (N + 1,) ndarray, rad
+        Road-wheel angle of the worst input at the nodes, linear in between and held after T.
+    trace : ExactTrace
+    """
+
+    point: GridPoint
+    speed_mps: float
+    controller: str
+    gain: float
+    peak_ltr: float
+    t_peak_s: float
+    breaks_limit: bool
+    smoothed_peak_ltr: float
+    found_by: str
+    design_peak_ltr: float
+    design_scenario: Scenario
+    design_t_peak_s: float
+    design_max_rate_degps: float
+    l1_bound: float
+    attempts: tuple[Attempt, ...]
+    t_s: np.ndarray
+    delta_rad: np.ndarray
+    trace: ExactTrace
+
+
+@dataclass(frozen=True)
+class VerifyResult:
+    """Every case of a ``run_verify`` call, in grid order, then speed, then ``verify.controllers``.
+
+    Attributes
+    ----------
+    spec_name, source_file, spec_sha256 : str
+    ltr_limit : float
+    max_steering_wheel_angle_deg, max_steering_wheel_rate_degps, steering_ratio : float
+        The limits searched within (at the steering wheel; road wheel = wheel / ratio).
+    speeds_mps : tuple of float
+    settings : spec.Verify
+        The ``verify`` section searched with.
+    speed_dynamics : str
+        ``design.speed_dynamics`` (``braking``: m v' = -|u|; ``constant``).
+    activation_threshold_mps2 : float
+    max_brake_force_n : float
+        ``math.inf`` for no actuator limit.
+    evaluation_time_step_s, evaluation_duration_s : float
+        The exact re-simulation (design.time_step_s, max(design.duration_s, T)).
+    cases : tuple of VerifyCase
+    warnings : tuple of str
+    """
+
+    spec_name: str
+    source_file: str
+    spec_sha256: str
+    ltr_limit: float
+    max_steering_wheel_angle_deg: float
+    max_steering_wheel_rate_degps: float
+    steering_ratio: float
+    speeds_mps: tuple[float, ...]
+    settings: Verify
+    speed_dynamics: str
+    activation_threshold_mps2: float
+    max_brake_force_n: float
+    evaluation_time_step_s: float
+    evaluation_duration_s: float
+    cases: tuple[VerifyCase, ...]
+    warnings: tuple[str, ...]
+
+    @property
+    def breaks_limit(self) -> bool:
+        """A controlled case (``CONTROLLED``) breaks the LTR limit: `verify` exits 1."""
+        return any(c.breaks_limit for c in self.cases if c.controller in CONTROLLED)
+
+
+# --------------------------------------------------------------------------- the OCP
+class _Ocp:
+    """The multiple-shooting NLP of one grid point (parameters: gain K, width w, sign s), built
+    once and solved for every speed, controller, start and width."""
+
+    def __init__(self, plants: PlantTable, row: int, *, mass_kg: float, threshold: float, umax: float,
+                 braking: bool, horizon_s: float, intervals: int, substeps: int, delta_max: float,
+                 rate_max: float, max_iter: int, tol: float):
+        import casadi as ca
+
+        self.n = n = int(intervals)
+        self.dt = float(horizon_s) / n
+        self.delta_max, self.rate_max = float(delta_max), float(rate_max)
+        a = [ca.DM(plants.a[row, j]) for j in range(3)]
+        bd = [ca.DM(plants.b_delta[row, j]) for j in range(3)]
+        cay = [ca.DM(plants.c_ay[row, j]) for j in range(4)]
+        day = [float(plants.d_ay[row, j]) for j in range(4)]
+        bu = ca.DM(plants.b_u[row])
+        self.c_ltr = np.array(plants.c_ltr[row], dtype=float)
+
+        x = ca.SX.sym("x", 6)
+        r = ca.SX.sym("r")
+        p = ca.SX.sym("p", 2)  # K, w
+
+        def rhs(xx, rr):
+            st, v, de = xx[:4], xx[4], xx[5]
+            vv = ca.fmax(v, MIN_SPEED_MPS)  # A(v) is singular at v = 0: the simulator's floor
+            iv = 1.0 / vv
+            amat = a[0] + a[1] * iv + a[2] * iv * iv
+            bdv = bd[0] + bd[1] * iv + bd[2] * iv * iv
+            ay = ca.dot(cay[0] * vv + cay[1] + cay[2] * iv + cay[3] * iv * iv, st) + \
+                (day[0] * vv + day[1] + day[2] * iv + day[3] * iv * iv) * de
+            if threshold > 0.0:
+                act = 0.5 * (1.0 + ca.tanh((ca.sqrt(ay * ay + (0.01 * p[1]) ** 2) - threshold) / p[1]))
+            else:
+                act = 1.0  # threshold 0: the law is always on, nothing to smooth
+            u = p[0] * ay * act
+            if math.isfinite(umax):
+                e = _SAT_EPS_FRACTION * umax
+                u = 0.5 * (ca.sqrt((u + umax) ** 2 + e * e) - ca.sqrt((u - umax) ** 2 + e * e))
+            e_u = _ABS_U_EPS_MPS2 * mass_kg
+            # As the simulator: a car at the speed floor brakes no further.
+            dv = ca.if_else(v > MIN_SPEED_MPS, -(ca.sqrt(u * u + e_u * e_u) - e_u) / mass_kg, 0.0) if braking \
+                else 0.0 * v
+            return ca.vertcat(ca.mtimes(amat, st) + bdv * de + bu * u, dv, rr)
+
+        h = self.dt / substeps
+        xe = x
+        for _ in range(int(substeps)):
+            k1 = rhs(xe, r)
+            k2 = rhs(xe + 0.5 * h * k1, r)
+            k3 = rhs(xe + 0.5 * h * k2, r)
+            k4 = rhs(xe + h * k3, r)
+            xe = xe + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        step = ca.Function("step", [x, r, p], [xe])
+        self._rollout = step.mapaccum("rollout", n)
+
+        xs = ca.MX.sym("X", 6, n + 1)
+        us = ca.MX.sym("U", 1, n)
+        ps = ca.MX.sym("P", 3)  # K, w, s
+        nxt = step.map(n)(xs[:, :n], us, ca.repmat(ps[:2], 1, n))
+        nlp = {"x": ca.vertcat(ca.vec(xs), ca.vec(us)), "p": ps,
+               "f": -ps[2] * ca.dot(ca.DM(self.c_ltr), xs[:4, n]), "g": ca.vec(nxt - xs[:, 1:])}
+        base = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.linear_solver": "mumps",
+                "ipopt.max_iter": int(max_iter), "ipopt.tol": float(tol)}
+        self.cold = ca.nlpsol("verify_cold", "ipopt", nlp, base)
+        # Warm start from the previous width's primal-dual solution: a small barrier parameter and
+        # bound pushes, or IPOPT would first push the solution back into the interior.
+        self.warm = ca.nlpsol("verify_warm", "ipopt", nlp, {
+            **base, "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-4,
+            "ipopt.warm_start_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6})
+
+    def bounds(self, v0: float) -> tuple[np.ndarray, np.ndarray]:
+        n = self.n
+        lo = np.full((6, n + 1), -np.inf)
+        hi = np.full((6, n + 1), np.inf)
+        lo[5], hi[5] = -self.delta_max, self.delta_max
+        lo[:, 0] = hi[:, 0] = [0.0, 0.0, 0.0, 0.0, v0, 0.0]  # straight driving at v0
+        lbx = np.concatenate([lo.ravel(order="F"), np.full(n, -self.rate_max)])
+        ubx = np.concatenate([hi.ravel(order="F"), np.full(n, self.rate_max)])
+        return lbx, ubx
+
+    def rollout(self, rate: np.ndarray, v0: float, gain: float, width: float) -> np.ndarray:
+        """States (6, N + 1) of the smoothed model under the rates (N,)."""
+        x0 = np.array([0.0, 0.0, 0.0, 0.0, v0, 0.0])
+        xs = np.array(self._rollout(x0, rate[None, :], np.tile([[gain], [width]], (1, self.n))))
+        return np.concatenate([x0[:, None], xs], axis=1)
+
+    def solve(self, z0, v0: float, gain: float, width: float, sign: float, warm):
+        """One IPOPT solve from ``z0`` (warm: the previous solve's duals, or None). Returns (rates (N,),
+        status, iterations, smoothed objective s LTR_d(T), duals, the primal solution z)."""
+        lbx, ubx = self.bounds(v0)
+        kw = dict(x0=z0, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0, p=[gain, width, sign])
+        solver = self.cold
+        if warm is not None:
+            kw.update(lam_x0=warm[0], lam_g0=warm[1])
+            solver = self.warm
+        sol = solver(**kw)
+        st = solver.stats()
+        z = np.array(sol["x"], dtype=float).ravel()
+        return (z[6 * (self.n + 1):], str(st["return_status"]), int(st["iter_count"]), -float(sol["f"]),
+                (sol["lam_x"], sol["lam_g"]), z)
+
+
+def _project(rate: np.ndarray, dt: float, rate_max: float, delta_max: float) -> np.ndarray:
+    """Road-wheel angles (N + 1,) from rates: rates clipped to +-rate_max, integrated from 0, angles
+    clipped to +-delta_max (clipping keeps the rate bound). IPOPT may violate bounds by its
+    relaxation (1e-8 relative); the input re-simulated and reported is exactly within the limits."""
+    d = np.concatenate([[0.0], np.cumsum(np.clip(rate, -rate_max, rate_max) * dt)])
+    return np.clip(d, -delta_max, delta_max)
+
+
+def _rate_limited(target: np.ndarray, dt: float, rate_max: float, delta_max: float) -> np.ndarray:
+    """Follow ``target`` (N + 1,) from 0 as closely as the limits allow; returns the rates (N,)."""
+    d = np.zeros(len(target))
+    step = rate_max * dt
+    for k in range(len(target) - 1):
+        d[k + 1] = min(max(target[k + 1], d[k] - step, -delta_max), d[k] + step, delta_max)
+    return np.diff(d) / dt
+
+
+def _impulse_signs(a: np.ndarray, b: np.ndarray, c: np.ndarray, dt: float, n: int) -> np.ndarray:
+    """sign(h(j dt)), j = 0..n, of h(t) = c e^{a t} b."""
+    import scipy.linalg
+
+    phi = scipy.linalg.expm(a * dt)
+    x = b.copy()
+    h = np.empty(n + 1)
+    for j in range(n + 1):
+        h[j] = c @ x
+        x = phi @ x
+    return np.sign(h)
+
+
+# --------------------------------------------------------------------------- exact evaluation
+def _steering_rows(knots: list[np.ndarray], t_nodes: np.ndarray, dt: float, n_steps: int) -> SteeringInputs:
+    """Piecewise-linear inputs through ``knots`` at ``t_nodes``, held after the last node, sampled at
+    the half steps RK4 uses (exact for piecewise-linear inputs)."""
+    th = np.arange(2 * n_steps + 1) * (0.5 * dt)
+    rows = np.array([np.interp(th, t_nodes, k) for k in knots], dtype=float).reshape(len(knots), 2 * n_steps + 1)
+    const = []
+    for row in rows:
+        differs = np.nonzero(row != row[-1])[0]
+        const.append(0 if differs.size == 0 else int(differs[-1]) // 2 + 1)
+    return SteeringInputs(road_wheel_rad=np.ascontiguousarray(rows), constant_from_step=np.array(const, dtype=np.int64),
+                          time_step_s=float(dt), n_steps=int(n_steps))
+
+
+def _exact_peaks(plants, inputs: SteeringInputs, plant: int, speed: float, gain: float, settings: LoopSettings):
+    s = inputs.size
+    res = simulate_batch(plants, inputs, Batch(plant=np.full(s, plant), steering=np.arange(s),
+                                               speed_mps=np.full(s, speed), gain=np.full(s, gain)),
+                         settings=settings, stop_at_violation=False)
+    return res.peak_ltr, res.t_peak_s
+
+
+# --------------------------------------------------------------------------- the search
+def _speeds(spec) -> tuple[float, ...]:
+    vs = spec.verify.speeds_mps
+    key = "verify.speeds_mps" if vs else "design.speeds_mps"
+    speeds = tuple(float(v) for v in (vs or spec.design.speeds_mps))
+    problems = []
+    for i, v in enumerate(speeds):
+        if not v > MIN_SPEED_MPS:
+            problems.append(Problem(f"must exceed {MIN_SPEED_MPS:g} m/s (the single-track model (3) is singular at "
+                                    f"standstill), got {v:g}", path=f"{key}[{i}]"))
+        elif v > spec.limits.max_speed_mps:
+            problems.append(Problem(f"must be <= limits.max_speed_mps = {spec.limits.max_speed_mps:g}, got {v:g}",
+                                    path=f"{key}[{i}]"))
+    if problems:
+        raise SpecError(problems)
+    return speeds
+
+
+def _gain_of(design: Design, controller: str, i: int) -> float:
+    entries = design.gains.entries
+    if controller == "proportional":
+        return float(entries[i].gain)
+    if controller == "robust":
+        return float(entries[worst_case_index(design.spec)].gain)
+    return 0.0
+
+
+@dataclass(frozen=True)
+class _Setup:
+    """The resolved constants of a run (SI units, road-wheel angles)."""
+
+    delta_max: float  # rad
+    rate_max: float  # rad/s
+    horizon: float  # s
+    n: int  # OCP intervals
+    t_nodes: np.ndarray  # (n + 1,) s
+    dt: float  # exact re-simulation step, s
+    n_eval: int  # its steps
+    exact: LoopSettings
+    smooth_widths: tuple[float, ...]  # m/s^2
+
+    @property
+    def dt_ocp(self) -> float:
+        return self.horizon / self.n
+
+
+@dataclass(frozen=True)
+class _DesignWorst:
+    """The design set's worst maneuver for one case."""
+
+    peak: float
+    t_peak: float
+    row: int  # row of the design set's SteeringInputs
+
+
+def _design_set_worst(plants, inputs: SteeringInputs, keys, gains, settings: LoopSettings) -> list[_DesignWorst]:
+    """Every design maneuver at every case's speed and gain (one batched call): the worst per case."""
+    n_rows = inputs.size
+    batch = Batch(plant=np.repeat([k[0] for k in keys], n_rows), steering=np.tile(np.arange(n_rows), len(keys)),
+                  speed_mps=np.repeat([k[1] for k in keys], n_rows), gain=np.repeat(gains, n_rows))
+    res = simulate_batch(plants, inputs, batch, settings=settings, stop_at_violation=False)
+    peak = res.peak_ltr.reshape(len(keys), n_rows)
+    tpk = res.t_peak_s.reshape(len(keys), n_rows)
+    rows = np.argmax(peak, axis=1)
+    return [_DesignWorst(float(peak[j, r]), float(tpk[j, r]), int(r)) for j, r in enumerate(rows)]
+
+
+def _starts(kinds, su: _Setup, worst: _DesignWorst, inputs: SteeringInputs, loop) -> list[tuple[str, np.ndarray]]:
+    """Initial rates (N,) of each start kind, each following its target angle as the limits allow."""
+    out = []
+    for kind in kinds:
+        if kind == "design_worst":  # the worst design maneuver, delayed (or advanced) to peak at T
+            th = np.arange(inputs.road_wheel_rad.shape[1]) * (0.5 * inputs.time_step_s)
+            target = np.interp(su.t_nodes + worst.t_peak - su.horizon, th, inputs.road_wheel_rad[worst.row], left=0.0)
+        else:  # "l1": delta_max sign(h(T - t)) of the always-active linear loop
+            target = su.delta_max * _impulse_signs(*loop, su.dt_ocp, su.n)[::-1]
+        out.append((kind, _rate_limited(target, su.dt_ocp, su.rate_max, su.delta_max)))
+    return out
+
+
+def _search(ocp: _Ocp, su: _Setup, starts, v: float, gain: float, smooth_law: bool):
+    """Every candidate of one case: each start, then one IPOPT solve per width from it.
+
+    Returns a list of (start, width or None, status, iterations, smoothed objective, angles (N + 1,))."""
+    # A law with nothing to smooth is solved once (the width does not enter its model).
+    widths = su.smooth_widths if smooth_law else su.smooth_widths[-1:]
+    cands = []
+    for kind, rate0 in starts:
+        xs = ocp.rollout(rate0, v, gain, widths[0])
+        ltr_t = float(ocp.c_ltr @ xs[:4, -1])  # LTR_d(T) of the smoothed model
+        sign = 1.0 if ltr_t >= 0.0 else -1.0  # maximise the sign the start already has
+        cands.append((kind, None, "start", 0, sign * ltr_t, _project(rate0, su.dt_ocp, su.rate_max, su.delta_max)))
+        z = np.concatenate([xs.ravel(order="F"), rate0])
+        warm = None
+        for w in widths:
+            label = w if smooth_law else None
+            try:
+                rate, status, iters, obj, warm, z = ocp.solve(z, v, gain, w, sign, warm)
+            except RuntimeError as exc:  # CasADi raised (not an IPOPT status): keep what we have
+                cands.append((kind, label, f"error: {exc}".splitlines()[0][:200], 0, math.nan, cands[-1][5]))
+                break
+            cands.append((kind, label, status, iters, obj, _project(rate, su.dt_ocp, su.rate_max, su.delta_max)))
+    return cands
+
+
+def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | None = None) -> VerifyResult:
+    """Search the worst steering input against every controller of ``spec.verify.controllers``, at
+    every grid point and speed (``verify.speeds_mps``, default the design speeds).
+
+    Parameters
+    ----------
+    design : Design
+        A design with gains (a spec with a ``design`` section). Settings: ``design.spec.verify``.
+    progress : callable ``(done, total, what)`` or None
+        Called after each case (for a progress bar); the core never prints.
+
+    Returns
+    -------
+    VerifyResult
+
+    Raises
+    ------
+    SpecError
+        The spec has no ``design`` section (no gains to attack), or a verify speed is out of range.
+    """
+    spec = design.spec
+    if design.gains is None or spec.design is None:
+        raise SpecError("verify: the spec has no `design` section, so there are no gains to attack; add one "
+                        "(docs/spec.md) or use `rolldesign validate`")
+    vs, d, veh, lim = spec.verify, spec.design, design.vehicle, spec.limits
+    speeds = _speeds(spec)
+    ratio = float(spec.vehicle.steering_ratio)
+    thr = float(spec.controller.activation_threshold_mps2)
+    umax = math.inf if spec.controller.max_brake_force_n is None else float(spec.controller.max_brake_force_n)
+    duration = max(float(d.duration_s), float(vs.horizon_s))
+    su = _Setup(
+        delta_max=math.radians(lim.max_steering_wheel_angle_deg) / ratio,
+        rate_max=math.radians(lim.max_steering_wheel_rate_degps) / ratio,
+        horizon=float(vs.horizon_s), n=int(vs.intervals),
+        t_nodes=np.arange(vs.intervals + 1) * (float(vs.horizon_s) / vs.intervals),
+        dt=float(d.time_step_s), n_eval=horizon_steps(duration, d.time_step_s),
+        exact=LoopSettings(activation_threshold_mps2=thr, max_brake_force_n=umax, speed_dynamics=d.speed_dynamics,
+                           ltr_limit=float(lim.ltr_limit), settle_tolerance=None),  # no early exit: full peaks
+        smooth_widths=tuple(float(w) for w in vs.smoothing_mps2))
+    points = design.points
+    plants = plant_table(veh, [p.params for p in points])
+    warnings: list[str] = []
+
+    # The design set (every maneuver and fraction) entered at every verify speed, per controller.
+    _, inputs, _ = design_scenarios(spec)
+    rows_meta = [(name, float(f)) for name in d.maneuvers for f in d.steering_fractions]
+    rate_degps = np.degrees(np.max(np.abs(np.diff(inputs.road_wheel_rad, axis=1)), axis=1)
+                            / (0.5 * inputs.time_step_s)) * ratio
+    for (name, frac), r in zip(rows_meta, rate_degps):
+        if r > lim.max_steering_wheel_rate_degps * (1 + 1e-9):
+            warnings.append(f"design maneuver '{name}' x{frac:g} turns the steering wheel at {r:.0f} deg/s, above "
+                            f"limits.max_steering_wheel_rate_degps = {lim.max_steering_wheel_rate_degps:g}: the "
+                            "search space does not contain it")
+    keys = [(i, float(v), c) for i in range(len(points)) for v in speeds for c in vs.controllers]
+    gains = [_gain_of(design, c, i) for i, _, c in keys]
+    worst = _design_set_worst(plants, inputs, keys, gains, su.exact)
+
+    ocps: dict[int, _Ocp] = {}
+    found = []
+    for j, ((i, v, ctrl), gain) in enumerate(zip(keys, gains)):
+        pt = points[i]
+        where = f"{pt.label}, {v:g} m/s, {ctrl}"
+        if i not in ocps:  # one NLP per grid point, for every speed, controller, start and width
+            ocps[i] = _Ocp(plants, i, mass_kg=veh.m, threshold=thr, umax=umax, braking=d.speed_dynamics == "braking",
+                           horizon_s=su.horizon, intervals=su.n, substeps=vs.substeps, delta_max=su.delta_max,
+                           rate_max=su.rate_max, max_iter=vs.ipopt.max_iter, tol=vs.ipopt.tol)
+        loop = closed_loop(veh, pt.params, v, gain)
+        lam_h = float(np.max(np.abs(np.linalg.eigvals(loop[0])))) * su.dt_ocp / vs.substeps
+        if lam_h > 1.0:
+            warnings.append(f"{where}: the OCP's RK4 substep is coarse (|lambda| h = {lam_h:.2f} > 1); raise "
+                            "verify.intervals or verify.substeps")
+        cands = _search(ocps[i], su, _starts(vs.starts, su, worst[j], inputs, loop), v, gain,
+                        smooth_law=gain != 0.0 and thr > 0.0)
+        ins = _steering_rows([c[5] for c in cands], su.t_nodes, su.dt, su.n_eval)
+        peaks, tpks = _exact_peaks(plants, ins, i, v, gain, su.exact)
+        peaks = np.where(np.isfinite(peaks), peaks, np.inf)
+        best = int(np.argmax(peaks))
+        attempts = tuple(Attempt(start=c[0], smoothing_mps2=c[1], status=c[2], iterations=c[3],
+                                 smoothed_peak_ltr=float(c[4]), peak_ltr=float(p)) for c, p in zip(cands, peaks))
+        if not any(a.status in _CONVERGED for a in attempts):
+            warnings.append(f"{where}: no IPOPT solve converged (statuses "
+                            f"{sorted({a.status for a in attempts if a.status != 'start'})}); the worst input is "
+                            "the best of the starts and iterates; raise verify.ipopt.max_iter")
+        if tpks[best] >= duration - 10 * su.dt and math.isfinite(peaks[best]):
+            warnings.append(f"{where}: the worst peak is at the end of the re-simulated run ({tpks[best]:.3f} s); "
+                            "raise design.duration_s")
+        bc = cands[best]
+        w = worst[j]
+        found.append(dict(
+            point=pt, speed_mps=v, controller=ctrl, gain=gain, peak_ltr=float(peaks[best]),
+            t_peak_s=float(tpks[best]), breaks_limit=bool(peaks[best] > su.exact.ltr_limit),
+            smoothed_peak_ltr=float(bc[4]),
+            found_by=(f"{bc[0]} start" if bc[2] == "start" else f"{bc[0]} + IPOPT"
+                      + ("" if bc[1] is None else f" w={bc[1]:g}")),
+            design_peak_ltr=w.peak, design_scenario=Scenario(rows_meta[w.row][0], rows_meta[w.row][1], v),
+            design_t_peak_s=w.t_peak, design_max_rate_degps=float(rate_degps[w.row]),
+            l1_bound=float(certified_peak_ltr(veh, pt.params, gain, [v], su.delta_max)[0]),
+            attempts=attempts, t_s=su.t_nodes.copy(), delta_rad=bc[5].copy()))
+        if progress is not None:
+            progress(j + 1, len(keys), where)
+
+    # Exact traces of every worst input, one batched numpy run (the same RK4 as the peaks).
+    t_end = min(duration, max(max(f["t_peak_s"] for f in found), su.horizon) + _TRACE_TAIL_S)
+    ins = _steering_rows([f["delta_rad"] for f in found], su.t_nodes, su.dt, horizon_steps(t_end, su.dt))
+    tr = trace_reference(plants, ins, Batch(plant=np.array([k[0] for k in keys]), steering=np.arange(len(keys)),
+                                            speed_mps=np.array([k[1] for k in keys]), gain=np.array(gains)),
+                         settings=su.exact)
+    cases = tuple(VerifyCase(**f, trace=ExactTrace(t_s=tr.t_s.copy(), delta_rad=tr.delta_rad[j].copy(),
+                                                   ltr=tr.ltr[j].copy(), ay_mps2=tr.ay_mps2[j].copy(),
+                                                   u_n=tr.u_n[j].copy(), speed_mps=tr.speed_mps[j].copy()))
+                  for j, f in enumerate(found))
+    return VerifyResult(
+        spec_name=spec.name, source_file=design.source_file, spec_sha256=design.spec_sha256,
+        ltr_limit=float(lim.ltr_limit), max_steering_wheel_angle_deg=float(lim.max_steering_wheel_angle_deg),
+        max_steering_wheel_rate_degps=float(lim.max_steering_wheel_rate_degps), steering_ratio=ratio,
+        speeds_mps=speeds, settings=vs, speed_dynamics=d.speed_dynamics, activation_threshold_mps2=thr,
+        max_brake_force_n=umax, evaluation_time_step_s=su.dt, evaluation_duration_s=float(su.n_eval * su.dt),
+        cases=cases, warnings=tuple(warnings))
+
+
+# --------------------------------------------------------------------------- output
+def _num(x: float) -> float | None:
+    """JSON number; None (null) for a diverged loop's infinite peak."""
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def plot_name(case: VerifyCase) -> str:
+    """File name of the plot of ``case``'s grid point and speed (all controllers in one figure)."""
+    return f"verify_p{case.point.index}_v{case.speed_mps:g}.png"
+
+
+def verify_json(result: VerifyResult) -> str:
+    """The JSON report (sorted keys, 2-space indent, shortest round-trip floats, no NaN; an
+    infinite peak of a diverged loop is null)."""
+    cases = []
+    for c in result.cases:
+        p = c.point.params
+        cases.append({
+            "grid_index": c.point.index, "label": c.point.label, "cg_height_m": p.h, "roll_stiffness_nm_per_rad": p.k,
+            "roll_damping_nms_per_rad": p.c, "speed_mps": c.speed_mps, "controller": c.controller, "gain": c.gain,
+            "peak_ltr": _num(c.peak_ltr), "t_peak_s": c.t_peak_s, "breaks_limit": c.breaks_limit,
+            "smoothed_peak_ltr": _num(c.smoothed_peak_ltr), "found_by": c.found_by,
+            "worse_than_design_set": bool(c.peak_ltr > c.design_peak_ltr),
+            "design_set": {"peak_ltr": _num(c.design_peak_ltr), "maneuver": c.design_scenario.maneuver,
+                           "steering_fraction": c.design_scenario.fraction, "t_peak_s": c.design_t_peak_s,
+                           "max_steering_wheel_rate_degps": c.design_max_rate_degps},
+            "always_active_l1_bound": _num(c.l1_bound),
+            "attempts": [{"start": a.start, "smoothing_mps2": a.smoothing_mps2, "status": a.status,
+                          "iterations": a.iterations, "smoothed_peak_ltr": _num(a.smoothed_peak_ltr),
+                          "peak_ltr": _num(a.peak_ltr)} for a in c.attempts],
+            "input": {"t_s": [float(t) for t in c.t_s],
+                      "steering_wheel_deg": [float(x) for x in np.degrees(c.delta_rad) * result.steering_ratio],
+                      "between_nodes": "linear", "after_last_node": "held"},
+            "plot": plot_name(c),
+        })
+    doc = {
+        "format": "rolldesign verify report, version 1",
+        "tool": {"name": "rolldesign", "version": __version__},
+        "spec": {"name": result.spec_name, "file": result.source_file, "sha256": result.spec_sha256},
+        "ltr_limit": result.ltr_limit,
+        "limits": {"max_steering_wheel_angle_deg": result.max_steering_wheel_angle_deg,
+                   "max_steering_wheel_rate_degps": result.max_steering_wheel_rate_degps,
+                   "steering_ratio": result.steering_ratio},
+        "settings": {**result.settings.model_dump(mode="json"), "speeds_mps": list(result.speeds_mps),
+                     "solver": "casadi nlpsol ipopt (linear solver mumps), direct multiple shooting",
+                     "objective": "max s LTR_d(T), s = +-1 (the peak over [0, T] equals it, see docs/verify.md)",
+                     "evaluation": {"simulator": "rolldesign.sim, exact switched law (13), no early exit",
+                                    "time_step_s": result.evaluation_time_step_s,
+                                    "duration_s": result.evaluation_duration_s,
+                                    "speed_dynamics": result.speed_dynamics,
+                                    "activation_threshold_mps2": result.activation_threshold_mps2,
+                                    "max_brake_force_n": _num(result.max_brake_force_n)}},
+        "units": {"gain": "N per m/s^2, physical sign (u = K a_y, K >= 0 stabilises)", "speed": "m/s",
+                  "time": "s", "steering": "deg at the steering wheel (road wheel = wheel / steering_ratio)"},
+        "breaks_limit": result.breaks_limit,
+        "warnings": list(result.warnings),
+        "cases": cases,
+    }
+    return json.dumps(doc, sort_keys=True, indent=2, allow_nan=False, ensure_ascii=True) + "\n"
+
+
+def _plot(cases: list[VerifyCase], result: VerifyResult) -> bytes:
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(8.0, 8.0), dpi=100)
+    ax1, ax2, ax3 = fig.subplots(3, 1, sharex=True)
+    colors = {"proportional": "tab:blue", "robust": "tab:green", "none": "tab:red"}
+    for c in cases:
+        tr = c.trace
+        col = colors.get(c.controller, "k")
+        ax1.plot(tr.t_s, np.degrees(tr.delta_rad) * result.steering_ratio, color=col,
+                 label=f"{c.controller} (K = {c.gain:.1f})")
+        ax2.plot(tr.t_s, np.abs(tr.ltr), color=col,
+                 label=f"{c.controller}: {c.peak_ltr:.3f} (design set {c.design_peak_ltr:.3f})")
+        ax2.axhline(c.design_peak_ltr, color=col, linestyle=":", linewidth=0.8)
+        ax3.plot(tr.t_s, tr.ay_mps2, color=col)
+    thr = result.activation_threshold_mps2
+    if thr > 0:
+        ax3.axhline(thr, color="0.3", linestyle="--", linewidth=0.6)
+        ax3.axhline(-thr, color="0.3", linestyle="--", linewidth=0.6)
+    ax3.set_ylabel("a_y [m/s^2]")
+    t_h = cases[0].t_s[-1]
+    for ax in (ax1, ax2, ax3):
+        ax.axvline(t_h, color="0.5", linestyle="--", linewidth=0.8)
+        ax.grid(True, linewidth=0.3)
+    a = result.max_steering_wheel_angle_deg
+    ax1.axhline(a, color="0.3", linewidth=0.6)
+    ax1.axhline(-a, color="0.3", linewidth=0.6)
+    ax1.set_ylabel("steering wheel [deg]")
+    ax1.legend(loc="lower left", fontsize=7)
+    ax2.axhline(result.ltr_limit, color="k", linewidth=1.0)
+    ax2.set_ylabel("|LTR_d| (exact loop)")
+    ax2.legend(loc="upper left", fontsize=7)
+    ax3.set_xlabel("t [s]")
+    fig.text(0.5, 0.01, f"vertical dashes: the OCP horizon (the angle is held after it); dotted: the design "
+             f"set's worst peak; dashed: the +-{thr:g} m/s^2 activation threshold", ha="center", fontsize=7)
+    c0 = cases[0]
+    fig.suptitle(f"verify {result.spec_name}: {c0.point.label}, {c0.speed_mps:g} m/s; worst input within "
+                 f"{a:g} deg, {result.max_steering_wheel_rate_degps:g} deg/s", fontsize=9)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", metadata={"Software": None})
+    return buf.getvalue()
+
+
+def verify_files(result: VerifyResult) -> dict[str, str | bytes]:
+    """``{N/verify.json: text, N/verify_p<i>_v<speed>.png: bytes}`` for ``write_artifacts``."""
+    files: dict[str, str | bytes] = {f"{result.spec_name}/verify.json": verify_json(result)}
+    groups: dict[str, list[VerifyCase]] = {}
+    for c in result.cases:
+        groups.setdefault(plot_name(c), []).append(c)
+    for name, cs in groups.items():
+        files[f"{result.spec_name}/{name}"] = _plot(cs, result)
+    return files
+
+
+def summary_table(result: VerifyResult) -> str:
+    """A fixed-width table of every case, for the terminal."""
+    head = (f"verify {result.spec_name}: worst steering input within {result.max_steering_wheel_angle_deg:g} deg and "
+            f"{result.max_steering_wheel_rate_degps:g} deg/s at the steering wheel; LTR limit {result.ltr_limit:g}")
+    cols = ("grid point", "v m/s", "controller", "K", "design set", "maneuver", "verify", "t s", "found by", "")
+    rows = []
+    for c in result.cases:
+        rows.append((c.point.label, f"{c.speed_mps:g}", c.controller, f"{c.gain:.1f}", f"{c.design_peak_ltr:.4f}",
+                     f"{c.design_scenario.maneuver} x{c.design_scenario.fraction:g}",
+                     "inf" if not math.isfinite(c.peak_ltr) else f"{c.peak_ltr:.4f}", f"{c.t_peak_s:.3f}",
+                     c.found_by, ("BREAKS" if c.controller in CONTROLLED else "(exceeds)") if c.breaks_limit else "ok"))
+    widths = [max(len(r[k]) for r in rows + [cols]) for k in range(len(cols))]
+    fmt = lambda r: "  ".join(s.ljust(w) for s, w in zip(r, widths)).rstrip()  # noqa: E731
+    return "\n".join([head, fmt(cols), fmt(tuple("-" * w for w in widths))] + [fmt(r) for r in rows])

@@ -1,0 +1,194 @@
+"""`rolldesign verify`: the adversarial search finds inputs at least as bad as the design set, stays
+within the steering limits, reports exact re-simulated peaks, approaches the L1 bound of the linear
+loops (an analytic oracle), and maps its outcome to exit codes."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from rolldesign.cli import app
+from rolldesign.errors import SpecError
+from rolldesign.gains import certified_peak_ltr
+from rolldesign.verify import run_verify, summary_table, verify_files
+
+from .helpers import ROOT, design_for, spec_dict, spec_text
+
+runner = CliRunner()
+
+# A reduced paper case: one grid point (the worst case), a coarser OCP grid (40 ms intervals).
+FAST_VERIFY = {"intervals": 75, "smoothing_mps2": [1.0, 0.3]}
+H085 = {"uncertainty": {"cg_height_m": [0.85]}, "verify": FAST_VERIFY}
+
+
+@pytest.fixture(scope="module")
+def h085():
+    return run_verify(design_for("mmst_table2", overrides=H085))
+
+
+def _limits(result):
+    ratio = result.steering_ratio
+    return (math.radians(result.max_steering_wheel_angle_deg) / ratio,
+            math.radians(result.max_steering_wheel_rate_degps) / ratio)
+
+
+def test_at_least_as_bad_as_the_design_set(h085):
+    res = h085
+    assert [c.controller for c in res.cases] == ["proportional", "none"]
+    for c in res.cases:
+        # The design_worst start re-simulates the design maneuver (resampled to the OCP grid and
+        # delayed to peak at T); the search only adds candidates to it.
+        assert c.peak_ltr >= c.design_peak_ltr - 2e-3, c.controller
+        assert c.design_scenario.maneuver == "step" and c.design_scenario.fraction == 1.0
+        start = [a for a in c.attempts if a.start == "design_worst" and a.status == "start"][0]
+        assert start.peak_ltr == pytest.approx(c.design_peak_ltr, abs=2e-3)
+        assert c.peak_ltr == max(a.peak_ltr for a in c.attempts)
+        assert any(a.status == "Solve_Succeeded" for a in c.attempts)
+    prop, none = res.cases
+    # The step steer was not the worst case: the proportional law at its minimal gain (design
+    # peak 1.0) breaks the limit for a steering input within the same angle and rate limits.
+    assert prop.design_peak_ltr == pytest.approx(1.0, abs=1e-3)
+    assert prop.peak_ltr > 1.2 and prop.breaks_limit and res.breaks_limit
+    assert none.peak_ltr > none.design_peak_ltr + 0.3
+    assert "BREAKS" in summary_table(res)
+
+
+def test_worst_input_is_within_the_limits_and_its_peak_is_exact(h085):
+    res = h085
+    dmax, rmax = _limits(res)
+    for c in res.cases:
+        dt = c.t_s[1] - c.t_s[0]
+        assert c.delta_rad[0] == 0.0 and np.max(np.abs(c.delta_rad)) <= dmax
+        assert np.max(np.abs(np.diff(c.delta_rad))) / dt <= rmax * (1 + 1e-12)
+        # The trace is the numpy reference simulator (same RK4 as the numba kernel that gave the peak).
+        tr = c.trace
+        assert np.max(np.abs(tr.ltr)) == pytest.approx(c.peak_ltr, rel=1e-9)
+        assert tr.t_s[np.argmax(np.abs(tr.ltr))] == pytest.approx(c.t_peak_s)
+        assert np.allclose(tr.delta_rad, np.interp(tr.t_s, c.t_s, c.delta_rad))
+        if c.controller == "proportional":
+            on = np.abs(tr.ay_mps2) > res.activation_threshold_mps2
+            assert np.allclose(tr.u_n[on], c.gain * tr.ay_mps2[on]) and np.all(tr.u_n[~on] == 0.0)
+            assert tr.speed_mps[-1] < c.speed_mps  # braking: m v' = -|u|
+
+
+@pytest.mark.parametrize("case", ["uncontrolled", "always_active"])
+def test_linear_loops_approach_the_l1_bound(case):
+    """With no threshold the loop is linear at constant speed: no input with |delta| <= delta_max
+    exceeds delta_max x L1 (gains.certified_peak_ltr), and with a loose rate limit the bang-bang
+    input in step with the impulse response nearly reaches it. The smoothed OCP and the exact
+    re-simulation agree (nothing is smoothed here)."""
+    over = {"uncertainty": {"cg_height_m": [0.7]},
+            "limits": {"max_steering_wheel_rate_degps": 5000.0},
+            "design": {"speed_dynamics": "constant"},
+            "verify": {"controllers": ["none" if case == "uncontrolled" else "proportional"], "intervals": 150,
+                       "starts": ["design_worst"]}}
+    if case == "always_active":
+        over["controller"] = {"activation_threshold_mps2": 0.0}
+    d = design_for("mmst_table2", overrides=over)
+    (c,) = run_verify(d).cases
+    dmax = math.radians(90.0) / 18.0
+    bound = certified_peak_ltr(d.vehicle, c.point.params, c.gain, [34.4], dmax)[0]
+    assert c.l1_bound == pytest.approx(bound)
+    assert (c.gain == 0.0) == (case == "uncontrolled")
+    assert 0.98 * bound < c.peak_ltr <= bound * (1 + 1e-6)
+    solved = [a for a in c.attempts if a.status == "Solve_Succeeded"]
+    assert solved and all(a.smoothing_mps2 is None for a in solved)  # nothing to smooth
+    best = max(solved, key=lambda a: a.smoothed_peak_ltr)
+    assert best.smoothed_peak_ltr <= bound * (1 + 1e-6)
+    # Smoothed model (RK4 at 20 ms) vs exact loop (RK4 at 1 ms) at the horizon, same input.
+    tr = c.trace
+    k = int(round(3.0 / (tr.t_s[1] - tr.t_s[0])))
+    assert abs(tr.ltr[k]) == pytest.approx(best.smoothed_peak_ltr, rel=2e-3)
+    # From a plain step steer, the search climbs far above it (the start is not the answer).
+    assert c.design_peak_ltr < 0.9 * c.peak_ltr
+
+
+def test_speeds_are_checked():
+    d = design_for("mmst_table2", overrides={"uncertainty": {"cg_height_m": [0.5]}, "verify": {"speeds_mps": [40.0]}})
+    with pytest.raises(SpecError, match=r"verify.speeds_mps\[0\]: must be <= limits.max_speed_mps"):
+        run_verify(d)
+    with pytest.raises(SpecError, match="no `design` section"):
+        run_verify(design_for("mmst_table2", no_design=True))
+
+
+def test_files_and_json(h085):
+    files = verify_files(h085)
+    assert sorted(files) == ["mmst_table2/verify.json", "mmst_table2/verify_p0_v34.4.png"]
+    assert files["mmst_table2/verify_p0_v34.4.png"][:8] == b"\x89PNG\r\n\x1a\n"
+    doc = json.loads(files["mmst_table2/verify.json"])
+    assert doc["breaks_limit"] is True and doc["ltr_limit"] == 1.0
+    assert doc["settings"]["intervals"] == 75 and doc["settings"]["speeds_mps"] == [34.4]
+    for c, j in zip(h085.cases, doc["cases"]):
+        assert j["peak_ltr"] == c.peak_ltr and j["design_set"]["peak_ltr"] == c.design_peak_ltr
+        assert j["worse_than_design_set"] is True
+        assert len(j["input"]["steering_wheel_deg"]) == 76
+        assert max(abs(x) for x in j["input"]["steering_wheel_deg"]) <= 90.0 * (1 + 1e-12)
+
+
+# --------------------------------------------------------------------------- the command
+def _write(tmp_path, overrides=None, no_design=False):
+    p = tmp_path / "mmst_table2.yaml"
+    p.write_text(spec_text("mmst_table2", overrides=overrides, no_design=no_design))
+    return p
+
+
+def test_cli_exit_1_when_a_controlled_case_breaks(tmp_path):
+    spec = _write(tmp_path, H085)
+    r = runner.invoke(app, ["verify", str(spec), "--out", str(tmp_path / "out")])
+    assert r.exit_code == 1, r.output
+    assert "BREAKS" in r.output and "exceed limits.ltr_limit" in r.output
+    doc = json.loads((tmp_path / "out" / "mmst_table2" / "verify.json").read_text())
+    assert doc["breaks_limit"] is True and doc["spec"]["file"] == "mmst_table2.yaml"
+    assert (tmp_path / "out" / "mmst_table2" / "verify_p0_v34.4.png").is_file()
+
+
+def test_cli_exit_0_when_nothing_breaks(tmp_path):
+    # Half the steering limit: delta_max x L1 of the uncontrolled h = 0.5 car is 0.77 < 1, so the
+    # gain is 0 and no input within the limits can break the limit.
+    spec = _write(tmp_path, {"uncertainty": {"cg_height_m": [0.5]}, "limits": {"max_steering_wheel_angle_deg": 45},
+                             "verify": FAST_VERIFY})
+    r = runner.invoke(app, ["verify", str(spec), "--out", str(tmp_path / "out")])
+    assert r.exit_code == 0, r.output
+    doc = json.loads((tmp_path / "out" / "mmst_table2" / "verify.json").read_text())
+    assert doc["breaks_limit"] is False
+    assert all(0.7 < c["peak_ltr"] < c["always_active_l1_bound"] * (1 + 1e-6) for c in doc["cases"])
+
+
+def test_cli_exit_2_and_3(tmp_path):
+    r = runner.invoke(app, ["verify", str(_write(tmp_path, no_design=True)), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2 and "no `design` section" in r.output
+    r = runner.invoke(app, ["verify", str(tmp_path / "missing.yaml")])
+    assert r.exit_code == 2 and "no such file" in r.output
+    fast = _write(tmp_path, {"uncertainty": {"cg_height_m": [0.5]}, "verify": {"speeds_mps": [20.0, 50.0]}})
+    r = runner.invoke(app, ["verify", str(fast), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2  # file, line and key path, as for the loader's own errors
+    assert re.search(rf"error: {re.escape(str(fast))}:\d+: verify.speeds_mps\[1\]: must be <= limits.max_speed_mps",
+                     r.output), r.output
+    bad = _write(tmp_path, {"uncertainty": {"cg_height_m": [0.85]}, "design": {"bisection": {"gain_max": 10.0}}})
+    r = runner.invoke(app, ["verify", str(bad), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 3 and "[gains]" in r.output
+    assert not (tmp_path / "o").exists()
+
+
+def test_verify_section_is_validated(tmp_path):
+    d = spec_dict("mmst_table2")
+    d["verify"] = {"controllers": ["adaptive"], "intervals": 2}
+    p = tmp_path / "x.yaml"
+    p.write_text(yaml.safe_dump(d))
+    r = runner.invoke(app, ["validate", str(p)])
+    assert r.exit_code == 2
+    assert "verify.controllers" in r.output and "verify.intervals" in r.output
+
+
+def test_casadi_is_imported_only_by_verify():
+    code = "import sys, rolldesign.cli, rolldesign.design, rolldesign.verify; print('casadi' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
+    assert out.stdout.strip() == "False"
