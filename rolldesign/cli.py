@@ -124,24 +124,33 @@ def _load_all(paths: list[Path]):
     return loaded
 
 
-def _build(paths: list[Path]) -> dict[str, str]:
+def _locate(exc: RolldesignError, ls) -> None:
+    """Design stages know the spec, not its file: name it (several specs may be built), and the
+    line of a key path they name."""
+    from .checks import line_of
+
+    exc.problems = tuple(p if p.file else dataclasses.replace(
+        p, file=ls.source_name, line=p.line or (line_of(ls.lines, p.path) if p.path else None))
+        for p in exc.problems)
+
+
+def _design_located(ls):
+    """``design.design`` of a loaded spec, its errors located in the spec's file."""
     from .design import design
+
+    try:
+        return design(ls.spec, source_name=ls.source_name)
+    except RolldesignError as exc:
+        _locate(exc, ls)
+        raise
+
+
+def _build(paths: list[Path]) -> dict[str, str]:
     from .emit import emit_all
 
     files: dict[str, str] = {}
     for ls in _load_all(paths):
-        try:
-            d = design(ls.spec, source_name=ls.source_name)
-        except RolldesignError as exc:
-            # Design stages know the spec, not its file: name it (several specs may be built), and
-            # the line of a key path they name.
-            from .checks import line_of
-
-            exc.problems = tuple(p if p.file else dataclasses.replace(
-                p, file=ls.source_name, line=p.line or (line_of(ls.lines, p.path) if p.path else None))
-                for p in exc.problems)
-            raise
-        files.update(emit_all(d))
+        files.update(emit_all(_design_located(ls)))
     return files
 
 
@@ -346,7 +355,6 @@ def simulate(
 
         from .artifacts import write_artifacts
         from .controllers import Sensors
-        from .design import design as run_design
         from .models import RollParams
         from . import simulate as sim_mod
 
@@ -357,7 +365,7 @@ def simulate(
                            c=base.c if roll_damping is None else roll_damping)
         case = sim_mod.make_case(ls.spec, maneuver, fraction=fraction, speed_mps=speed, truth=truth,
                                  duration_s=duration)  # checks the options before the (slower) design
-        d = run_design(ls.spec, source_name=ls.source_name)
+        d = _design_located(ls)
         choices = _controller_choices(controllers, sliding_table, sliding_model, d)
         sensors = Sensors(noise_std_ay_mps2=noise_std_ay, noise_std_phi_rad=math.radians(noise_std_roll),
                           bias_ay_mps2=bias_ay, bias_phi_rad=math.radians(bias_roll), seed=seed)
@@ -401,10 +409,12 @@ def report(
     noise_std_roll: float = typer.Option(0.2, "--noise-std-roll", min=0.0, help="Their roll angle noise std, deg."),
     duration: Optional[float] = typer.Option(None, "--duration",
                                              help="Length of the maneuver simulations, s [default: design.duration_s]."),
+    with_verify: bool = typer.Option(True, "--verify/--no-verify",
+                                     help="Run `verify` and show its result (about a minute for the paper's spec)."),
 ) -> None:
     """One self-contained HTML page per spec, N/report.html under --out: the spec, the estimator
-    bank, the gain table, the LMI margins, the paper reproductions, and the simulations of the
-    spec's maneuvers for every controller.
+    bank, the gain table, the LMI margins, the paper reproductions, the simulations of the
+    spec's maneuvers for every controller, and the adversarial verification (`verify`).
 
     Examples:
 
@@ -417,16 +427,25 @@ def report(
         import math
 
         from .artifacts import write_artifacts
-        from .design import design as run_design
         from . import report as rep
 
         files = {}
         for ls in _load_all(_spec_paths(specs)):
-            d = run_design(ls.spec, source_name=ls.source_name)
+            d = _design_located(ls)
+            verified = None
+            if with_verify and d.gains is not None:
+                from .verify import run_verify
+
+                try:
+                    with _Progress(f"{d.spec.name}: verify") as prog:
+                        verified = run_verify(d, progress=None if prog is None else lambda k, n, what: prog(k, n))
+                except RolldesignError as exc:
+                    _locate(exc, ls)
+                    raise
             with _Progress(f"{d.spec.name}: simulating") as prog:
                 content = rep.report_content(d, monte_carlo_runs=monte_carlo, noise_std_ay_mps2=noise_std_ay,
                                              noise_std_phi_rad=math.radians(noise_std_roll), duration_s=duration,
-                                             progress=prog)
+                                             progress=prog, verify_result=verified)
             files[f"{d.spec.name}/report.html"] = rep.render_html(content)
         write_artifacts(files, out)
         for rel in sorted(files):
@@ -472,20 +491,15 @@ def verify(
 
     def body():
         from .artifacts import write_artifacts
-        from .design import design
         from .verify import CONTROLLED, run_verify, summary_table, verify_files
 
         (ls,) = _load_all([spec])
+        d = _design_located(ls)
         try:
-            d = design(ls.spec, source_name=ls.source_name)
             with _Progress(f"{d.spec.name}: verify") as prog:
                 result = run_verify(d, progress=None if prog is None else lambda done, total, what: prog(done, total))
-        except RolldesignError as exc:  # name the file (and the line of a key path), as _build does
-            from .checks import line_of
-
-            exc.problems = tuple(p if p.file else dataclasses.replace(
-                p, file=ls.source_name, line=p.line or (line_of(ls.lines, p.path) if p.path else None))
-                for p in exc.problems)
+        except RolldesignError as exc:
+            _locate(exc, ls)
             raise
         files = verify_files(result)
         write_artifacts(files, out)

@@ -412,10 +412,47 @@ def _study_maneuver(spec) -> str | None:
 
 
 # --------------------------------------------------------------------------- content
+def _verify_section(d, result) -> Section:
+    """The adversarial search of `rolldesign verify` (verify.run_verify), run by the caller."""
+    from .verify import CONTROLLED, verify_files
+
+    blocks = [_p(
+        f"The worst steering input found within {result.max_steering_wheel_angle_deg:g} deg and "
+        f"{result.max_steering_wheel_rate_degps:g} deg/s at the steering wheel (CasADi + IPOPT on a smoothed "
+        "threshold, then the exact switched loop re-simulated: the peaks below are exact for the input found, "
+        "and a lower bound on the true worst case, docs/verify.md). Reproduce with "
+        f"`rolldesign verify specs/{d.source_file}`.")]
+    broken = [c for c in result.cases if c.breaks_limit and c.controller in CONTROLLED]
+    if broken:
+        worst = max(broken, key=lambda c: c.peak_ltr)
+        blocks.append(_p(
+            f"The design set is NOT a worst case: {len(broken)} controlled case(s) break the LTR limit "
+            f"{result.ltr_limit:g}; the worst, {worst.point.label} at {worst.speed_mps:g} m/s with the "
+            f"{worst.controller} controller, reaches peak |LTR| {worst.peak_ltr:.4f} against "
+            f"{worst.design_peak_ltr:.4f} for the design set ({worst.design_scenario.maneuver})."))
+    else:
+        blocks.append(_p(f"No input found breaks the LTR limit {result.ltr_limit:g} for a controlled case."))
+    rows = [[_c(c.point.label), _c(c.speed_mps), _c(c.controller), _c(c.gain), _c(c.design_peak_ltr),
+             _c(f"{c.design_scenario.maneuver} x{c.design_scenario.fraction:g}"), _c(c.peak_ltr), _c(c.t_peak_s),
+             _c(c.found_by), _c("BREAKS" if (c.breaks_limit and c.controller in CONTROLLED)
+                                else ("exceeds" if c.breaks_limit else "ok"))]
+            for c in result.cases]
+    blocks.append(_t("Worst input found per grid point, speed and controller",
+                     ("grid point", "speed [m/s]", "controller", "K", "design set peak |LTR|", "design maneuver",
+                      "verify peak |LTR|", "t peak [s]", "found by", "limit"), rows))
+    for w in result.warnings:
+        blocks.append(_p(f"Warning: {w}"))
+    pngs = {rel.split("/", 1)[1]: data for rel, data in verify_files(result).items() if rel.endswith(".png")}
+    if pngs:
+        blocks.append(Block("figures", images=tuple(Image(name, pngs[name]) for name in sorted(pngs))))
+    return Section("verify", "Adversarial verification", tuple(blocks))
+
+
 def report_content(d, *, monte_carlo_runs: int = DEFAULT_MONTE_CARLO_RUNS,
                    noise_std_ay_mps2: float = DEFAULT_NOISE_AY_MPS2,
                    noise_std_phi_rad: float = math.radians(DEFAULT_NOISE_ROLL_DEG),
-                   duration_s: float | None = None, progress: Progress | None = None) -> ReportContent:
+                   duration_s: float | None = None, progress: Progress | None = None,
+                   verify_result=None) -> ReportContent:
     """Everything on the report page of design ``d``.
 
     Parameters
@@ -430,6 +467,9 @@ def report_content(d, *, monte_carlo_runs: int = DEFAULT_MONTE_CARLO_RUNS,
         runs until 1 s after its maneuver ends.
     progress : callable ``(done, total)`` or None
         Simulation steps done over all runs.
+    verify_result : verify.VerifyResult or None
+        The adversarial search of ``verify.run_verify`` (slow: run by the caller); None leaves
+        its section out and says so.
 
     Returns
     -------
@@ -526,6 +566,12 @@ def report_content(d, *, monte_carlo_runs: int = DEFAULT_MONTE_CARLO_RUNS,
             blocks.append(_t("Monte Carlo runs", ("seed", "model at end", "right", "time to right model [s]",
                                                   "fraction of time right", "peak |LTR|"), rows))
         sections.append(Section("estimator-study", "Estimator in the loop", tuple(blocks)))
+
+    if verify_result is not None:
+        sections.append(_verify_section(d, verify_result))
+    elif d.gains is not None:
+        sections.append(Section("verify", "Adversarial verification", (
+            _p(f"Not run for this page (`rolldesign report --no-verify`); run `rolldesign verify specs/{d.source_file}`."),)))
 
     return ReportContent(
         title=f"rolldesign report: {spec.name}",

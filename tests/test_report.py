@@ -63,7 +63,7 @@ def pages(tmp_path_factory):
     """Both bundled specs through the command (short runs, a small Monte Carlo)."""
     out = tmp_path_factory.mktemp("report")
     r = CliRunner().invoke(app, ["report", *(str(ROOT / "specs" / f"{s}.yaml") for s in SPECS), "--out", str(out),
-                                 "--monte-carlo", "2", "--duration", "4"])
+                                 "--monte-carlo", "2", "--duration", "4", "--no-verify"])
     assert r.exit_code == 0, r.output
     return {s: out / s / "report.html" for s in SPECS}
 
@@ -222,3 +222,36 @@ def test_report_without_gains_or_sliding_mode_says_so():
     assert "no proportional gains" in page and "no LMI design" in page
     assert [s.id for s in content.sections] == ["spec", "estimator", "gains", "lmi", "simulations"]
     assert page == render_html(content)
+
+
+def test_report_shows_the_verify_result():
+    """The verify section (a reduced case: one grid point, a coarse OCP grid): the table of worst
+    inputs with the exact peaks of the VerifyResult, the verdict, and the worst-input plots."""
+    import base64
+
+    from rolldesign.report import render_html, report_content
+    from rolldesign.verify import run_verify
+
+    d = design_for("mmst_table2", overrides={"uncertainty": {"cg_height_m": [0.85]},
+                                             "verify": {"intervals": 75, "smoothing_mps2": [1.0, 0.3]}})
+    res = run_verify(d)
+    content = report_content(d, duration_s=0.5, monte_carlo_runs=0, verify_result=res)
+    sec = [s for s in content.sections if s.id == "verify"][0]
+    table = [b.table for b in sec.blocks if b.kind == "table"][0]
+    assert len(table.rows) == len(res.cases)
+    for row, case in zip(table.rows, res.cases):
+        assert row[2].text == case.controller and float(row[6].text) == pytest.approx(case.peak_ltr, rel=1e-5)
+    assert any("NOT a worst case" in b.text for b in sec.blocks)  # the step steer is beaten (docs/verify.md)
+    images = [im for b in sec.blocks if b.kind == "figures" for im in b.images]
+    assert images and all(im.png.startswith(b"\x89PNG") for im in images)
+    page = render_html(content)
+    assert "Adversarial verification" in page
+    assert base64.b64encode(images[0].png).decode("ascii")[:200] in page
+
+
+def test_report_without_verify_says_how_to_run_it():
+    from rolldesign.report import render_html, report_content
+
+    d = design_for("mmst_table2", overrides={"uncertainty": {"cg_height_m": [0.85]}})
+    page = render_html(report_content(d, duration_s=0.5, monte_carlo_runs=0))
+    assert "rolldesign verify specs/mmst_table2.yaml" in page
