@@ -34,13 +34,14 @@ from .errors import DesignError, SpecError
 from .grid import GridPoint
 from .models import RollParams, VehicleParams, single_track
 from .sim import (MIN_SPEED_MPS, Batch, LoopSettings, PlantTable, SteeringInputs, plant_table, simulate_batch,
-                  steering_inputs)
+                  simulate_reference, steering_inputs)
 
 __all__ = [
     "Scenario",
     "GainEntry",
     "GainSchedule",
     "tune_gains",
+    "tune_gains_reference",
     "design_scenarios",
     "closed_loop",
     "l1_norm",
@@ -156,7 +157,8 @@ class _Evaluation:
 class _Evaluator:
     """Runs the design set for one candidate gain per grid point, all points in one kernel call."""
 
-    def __init__(self, spec, veh: VehicleParams, points: Sequence[GridPoint]):
+    def __init__(self, spec, veh: VehicleParams, points: Sequence[GridPoint], simulate):
+        self.simulate = simulate  # sim.simulate_batch, or sim.simulate_reference for the reference path
         self.scenarios, self.inputs, self.input_of = design_scenarios(spec)
         self.plants: PlantTable = plant_table(veh, [p.params for p in points])
         self.settings = LoopSettings.from_spec(spec)
@@ -177,7 +179,7 @@ class _Evaluator:
         grp = np.repeat(np.arange(len(idx)), n_s)
         batch = Batch(plant=np.repeat(idx, n_s), steering=self.input_of[scen], speed_mps=self.speeds[scen],
                       gain=np.repeat(gains, n_s), group=grp)
-        res = simulate_batch(self.plants, self.inputs, batch, settings=self.settings, stop_at_violation=stop)
+        res = self.simulate(self.plants, self.inputs, batch, settings=self.settings, stop_at_violation=stop)
         self.calls += 1
         self.scenarios_run += batch.size
         peak = res.peak_ltr.reshape(len(idx), n_s)
@@ -350,6 +352,17 @@ def tune_gains(spec, veh: VehicleParams, points: tuple[GridPoint, ...]) -> GainS
         ``design.on_infeasible == "emit"``, which returns the point with ``feasible=False``),
         or the returned gain failed its re-check.
     """
+    return _tune(spec, veh, points, simulate=simulate_batch)
+
+
+def tune_gains_reference(spec, veh: VehicleParams, points: tuple[GridPoint, ...]) -> GainSchedule:
+    """``tune_gains`` on the plain path: every simulation by ``sim.simulate_reference`` (batched
+    numpy RK4, no compiled kernel, no settle exit). The same bisection, so the same gains; slow
+    (some 100 x): the reference of tests/test_fastpath.py and a baseline of benchmarks/run.py."""
+    return _tune(spec, veh, points, simulate=simulate_reference)
+
+
+def _tune(spec, veh: VehicleParams, points: tuple[GridPoint, ...], *, simulate) -> GainSchedule:
     d = spec.design
     if d is None:
         raise ValueError("spec has no design section")
@@ -357,7 +370,7 @@ def tune_gains(spec, veh: VehicleParams, points: tuple[GridPoint, ...]) -> GainS
     gmax = float(d.bisection.gain_max)
     tol = float(d.bisection.tolerance)
     n_pts = len(points)
-    ev = _Evaluator(spec, veh, points)
+    ev = _Evaluator(spec, veh, points, simulate)
     delta_max = math.radians(spec.limits.max_steering_wheel_angle_deg) / spec.vehicle.steering_ratio
     speeds = tuple(float(v) for v in d.speeds_mps)
     mono_tol = float(d.settle_tolerance) + 1e-9  # simulated peaks are upper bounds within settle_tolerance

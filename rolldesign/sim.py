@@ -29,9 +29,14 @@ loop of the bracket before it starts. A sampled-data alternative (ZOH over the s
 discretization) would need exp(A(v) dt) at every braked step, i.e. per scenario and per step,
 and would describe a different, discrete controller. Peaks are taken at the step ends t_k = k dt.
 
-The kernel keeps the state in scalars and multiplies only the 23 entries of eq. (3) that can be
-nonzero (``_PACKED``; ``plant_table`` checks the rest vanish): about 55 ns per scenario-step on
-one core, some 20 .. 30 x the batched-numpy reference; scenarios run in parallel (``prange``).
+The kernel multiplies only the 23 entries of eq. (3) that can be nonzero (``_PACKED``;
+``plant_table`` checks the rest vanish) and integrates up to 32 scenarios side by side in one
+SIMD-vectorised loop (``_LANES``): about 16 ns per scenario-step on one core of this 2-core
+Xeon, against 47 ns for one scenario at a time (the earlier kernel) and some 2,000 ns for the
+batched-numpy reference; each scenario's arithmetic is the same sequence of IEEE operations in
+either form, so the results are bit for bit those of the one-at-a-time loop. Batches of 64
+scenarios or more run on two threads (``prange`` over workers). docs/performance.md has the
+measurements.
 
 Early exits (the fast path, ``simulate_batch``):
 
@@ -429,15 +434,23 @@ def simulate_batch(plants: PlantTable, inputs: SteeringInputs, batch: Batch, *,
     tol = -1.0 if settings.settle_tolerance is None else float(settings.settle_tolerance)
     check_every = max(1, int(round(_SETTLE_CHECK_INTERVAL_S / dt)))
     group_failed = np.zeros(int(group.max()) + 1, dtype=np.uint8)
-    _kernel()(
+    kernel = _kernel()
+    n_workers = _workers(s)
+    args = (
         plants.packed, plants.a, plants.b_delta, plants.b_u, plants.c_ay, plants.d_ay, plants.c_ltr,
         inputs.road_wheel_rad, inputs.constant_from_step,
         plant, steer, v0, gain, group, group_failed,
         dt, inputs.n_steps, float(settings.activation_threshold_mps2), float(settings.max_brake_force_n),
         settings.speed_dynamics == "braking", 1.0 / plants.mass_kg, MIN_SPEED_MPS,
-        float(settings.ltr_limit), bool(stop_at_violation), tol, check_every,
+        float(settings.ltr_limit), bool(stop_at_violation), tol, check_every, n_workers,
         out_f, out_i,
     )
+    if n_workers == 1:
+        # No parallel region: its closing barrier waits for every numba thread, and on a busy
+        # machine an idle thread may get the CPU only a scheduler time slice (ms) later.
+        _worker(0, *args)
+    else:
+        kernel(*args)
     return _result(out_f, out_i)
 
 
@@ -458,31 +471,93 @@ def _result(out_f: np.ndarray, out_i: np.ndarray) -> SimResult:
 # globals when the kernel compiles, so they are replaced by their jitted versions first.
 prange = range
 
+# Lanes: each worker integrates up to _LANES scenarios together, one RK4 step of all of them per
+# pass of a loop that LLVM vectorises (4 doubles per AVX2 instruction; measured 3.2 x the
+# one-scenario-at-a-time loop, which was bound by the scalar add/multiply throughput, ~2 flops
+# per cycle). A finished scenario's lane takes the worker's next scenario; when none is left,
+# the last live lane moves into the gap, so the loop covers lanes 0 .. n_act - 1 only. The loop
+# vectorises only if every access has a stride known at compile time (rows of the 1-D block
+# ``w`` at multiples of _LANES) and nothing can raise inside it (``error_model="numpy"``: 1/v
+# with v >= MIN_SPEED_MPS never divides by zero). Per scenario the arithmetic is the same
+# sequence of IEEE operations as a scalar loop (no fast-math, no FMA contraction), so the
+# results do not depend on which lane or worker ran a scenario.
+_LANES = 32
+# Rows of the lane block w (row r at w[r * _LANES : (r + 1) * _LANES]): the 23 packed
+# coefficients (``_PACKED`` order), the state, the speed, the gain, and delta at t_k,
+# t_k + dt/2, t_k + dt.
+_R_XB, _R_XR, _R_XP, _R_XF, _R_V, _R_KG, _R_D0, _R_DH, _R_D1 = range(23, 32)
+_W_ROWS = 32
+# Rows of the step output o: the new state (4), the new speed, LTR_d and the mode code (the
+# mode of all four stages if they agree, else 3).
+_O_LTR, _O_MODE = 5, 6
+_O_ROWS = 7
+# The vector width LLVM picks for the lane loop here (AVX2, 4 doubles). The loop runs over the
+# live lanes rounded up to a multiple of it: a partial vector would run the scalar remainder
+# (4.5 x slower per lane); the few idle lanes compute on stale values nobody reads.
+_VECTOR_WIDTH = 4
+# A second worker (thread) is used only if both get a full set of lanes: a small batch costs a
+# few ms, less than what the parallel region can lose waiting for a thread on a busy machine.
+_MIN_SCENARIOS_PER_WORKER = _LANES
 
-def _stage_py(cf, b, r, pd, f, v, d, kg, thr, umax, braking, inv_m, vmin):
-    """One evaluation of the loop's right-hand side at state (beta, psi_dot, phi_dot, phi, v)
-    and road-wheel angle d, with the packed coefficients cf (``_PACKED`` order).
-    Returns (beta', psi_dd, phi_dd, phi', v', mode); mode 0: controller off, 1: on, 2: saturated."""
+
+def _lane_stage_py(w, l, b, r, pd, f, v, d, kg, thr, umax, braking, inv_m, vmin):
+    """One evaluation of the loop's right-hand side for lane l at state (beta, psi_dot,
+    phi_dot, phi, v) and road-wheel angle d, with the lane's packed coefficients in w.
+    Returns (beta', psi_dd, phi_dd, phi', v', mode); mode 0: controller off, 1: on, 2:
+    saturated. Written with selects, not branches, so that the lane loop vectorises."""
     vv = v if v > vmin else vmin
-    w = 1.0 / vv
-    ay = cf[16] * b + cf[17] * pd + cf[18] * f + w * cf[19] * r + cf[20] * d
-    u = 0.0
-    mode = 0
-    if abs(ay) > thr:  # eq. (13): active only while |a_y| exceeds the threshold
-        u = kg * ay
-        mode = 1
-        if u > umax:
-            u = umax
-            mode = 2
-        elif u < -umax:
-            u = -umax
-            mode = 2
-    db = cf[0] * r + w * (cf[1] * b + cf[2] * pd + cf[3] * f + cf[5] * d) + w * w * cf[4] * r
-    dr = cf[6] * b + w * cf[7] * r + cf[8] * d + cf[9] * u
-    dpd = cf[10] * b + cf[11] * pd + cf[12] * f + w * cf[13] * r + cf[14] * d
-    df = cf[15] * pd
-    dv = -abs(u) * inv_m if (braking and v > vmin) else 0.0
+    wi = 1.0 / vv
+    ay = (w[16 * _LANES + l] * b + w[17 * _LANES + l] * pd + w[18 * _LANES + l] * f
+          + wi * w[19 * _LANES + l] * r + w[20 * _LANES + l] * d)
+    on = abs(ay) > thr  # eq. (13): active only while |a_y| exceeds the threshold
+    uk = kg * ay
+    above = uk > umax
+    below = uk < -umax
+    u = (umax if above else (-umax if below else uk)) if on else 0.0
+    mode = (2.0 if (above | below) else 1.0) if on else 0.0
+    db = (w[0 * _LANES + l] * r
+          + wi * (w[1 * _LANES + l] * b + w[2 * _LANES + l] * pd + w[3 * _LANES + l] * f + w[5 * _LANES + l] * d)
+          + wi * wi * w[4 * _LANES + l] * r)
+    dr = w[6 * _LANES + l] * b + wi * w[7 * _LANES + l] * r + w[8 * _LANES + l] * d + w[9 * _LANES + l] * u
+    dpd = (w[10 * _LANES + l] * b + w[11 * _LANES + l] * pd + w[12 * _LANES + l] * f
+           + wi * w[13 * _LANES + l] * r + w[14 * _LANES + l] * d)
+    df = w[15 * _LANES + l] * pd
+    dv = -abs(u) * inv_m if (braking & (v > vmin)) else 0.0
     return db, dr, dpd, df, dv, mode
+
+
+def _lanes_step_py(w, o, n_act, dt, thr, umax, braking, inv_m, vmin):
+    """One classical RK4 step of lanes 0 .. n_act - 1 (the switching law and the saturation in
+    every stage); the new state, speed, LTR_d and mode code go to o."""
+    h2 = 0.5 * dt
+    h6 = dt / 6.0
+    for l in range(n_act):
+        xb = w[_R_XB * _LANES + l]
+        xr = w[_R_XR * _LANES + l]
+        xp = w[_R_XP * _LANES + l]
+        xf = w[_R_XF * _LANES + l]
+        v = w[_R_V * _LANES + l]
+        kg = w[_R_KG * _LANES + l]
+        dh = w[_R_DH * _LANES + l]
+        b1, r1, p1, f1, v1, m1 = _lane_stage(w, l, xb, xr, xp, xf, v, w[_R_D0 * _LANES + l], kg, thr, umax,
+                                             braking, inv_m, vmin)
+        b2, r2, p2, f2, v2, m2 = _lane_stage(w, l, xb + h2 * b1, xr + h2 * r1, xp + h2 * p1, xf + h2 * f1,
+                                             v + h2 * v1, dh, kg, thr, umax, braking, inv_m, vmin)
+        b3, r3, p3, f3, v3, m3 = _lane_stage(w, l, xb + h2 * b2, xr + h2 * r2, xp + h2 * p2, xf + h2 * f2,
+                                             v + h2 * v2, dh, kg, thr, umax, braking, inv_m, vmin)
+        b4, r4, p4, f4, v4, m4 = _lane_stage(w, l, xb + dt * b3, xr + dt * r3, xp + dt * p3, xf + dt * f3,
+                                             v + dt * v3, w[_R_D1 * _LANES + l], kg, thr, umax, braking, inv_m,
+                                             vmin)
+        np_ = xp + h6 * (p1 + 2.0 * p2 + 2.0 * p3 + p4)
+        nf = xf + h6 * (f1 + 2.0 * f2 + 2.0 * f3 + f4)
+        nv = v + h6 * (v1 + 2.0 * v2 + 2.0 * v3 + v4)
+        o[0 * _LANES + l] = xb + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+        o[1 * _LANES + l] = xr + h6 * (r1 + 2.0 * r2 + 2.0 * r3 + r4)
+        o[2 * _LANES + l] = np_
+        o[3 * _LANES + l] = nf
+        o[4 * _LANES + l] = vmin if nv < vmin else nv
+        o[_O_LTR * _LANES + l] = w[21 * _LANES + l] * np_ + w[22 * _LANES + l] * nf  # LTR_d, eq. (6)
+        o[_O_MODE * _LANES + l] = m1 if ((m1 == m2) & (m2 == m3) & (m3 == m4)) else 3.0
 
 
 def _solve_py(m, b, n):
@@ -524,15 +599,33 @@ def _solve_py(m, b, n):
     return True
 
 
-def _settle_data_py(f, g, c_ltr, c_ay, d_ay_v, dfin, lyap, rhs, chol, xeq, tmp):
-    """For the LTI loop x' = f x + g dfin: x_eq, and the Cholesky factor of P (f'P + Pf = -I)
-    in chol, gamma_ltr = sqrt(c_ltr P^-1 c_ltr') and gamma_ay likewise. Returns (ok, ltr_eq,
-    ay_eq, gamma_ltr, gamma_ay); ok is False if f is not Hurwitz (P not positive definite)."""
+def _settle_data_py(f, g, c_ltr, c_ay, d_ay_v, dfin, lyap, rhs, chol, xeq, tmp, mode, kg, thr, umax):
+    """For the LTI loop x' = f x + g dfin (controller mode 0 off, 1 on with gain kg): x_eq, and
+    the Cholesky factor of P (f'P + Pf = -I) in chol, gamma_ltr = sqrt(c_ltr P^-1 c_ltr') and
+    gamma_ay likewise. Returns (ok, ltr_eq, ay_eq, gamma_ltr, gamma_ay); ok is False if f is not
+    Hurwitz (P not positive definite), or if the equilibrium itself breaks the mode (then no
+    state can pass the settle test at this speed, see below)."""
     for i in range(4):
         xeq[i] = -g[i] * dfin
         for j in range(4):
             tmp[i, j] = f[i, j]
     if not _solve(tmp, xeq, 4):
+        return False, 0.0, 0.0, 0.0, 0.0
+    ltr_eq = 0.0
+    ay_eq = d_ay_v * dfin
+    for i in range(4):
+        ltr_eq += c_ltr[i] * xeq[i]
+        ay_eq += c_ay[i] * xeq[i]
+    # The settle test's bounds are never tighter than the equilibrium: ay_hi = |ay_eq| + g_a r >=
+    # |ay_eq| >= |ay_eq| - g_a r = ay_lo, in floating point too (adding or subtracting g_a r >= 0
+    # rounds monotonically). A mode whose equilibrium is across the threshold (or the saturation)
+    # therefore fails the test for every state at this speed: skip the 16 x 16 Lyapunov solve,
+    # which would otherwise run at every check while the controller chatters along |a_y| =
+    # threshold during a held steer (the speed changes in every "on" interval). Same decisions,
+    # same results; the settle exit of a step steer's hold cost 3 .. 5 x its integration before.
+    if mode == 0 and not (abs(ay_eq) < thr):
+        return False, 0.0, 0.0, 0.0, 0.0
+    if mode == 1 and not (abs(ay_eq) > thr and abs(kg) * abs(ay_eq) < umax):
         return False, 0.0, 0.0, 0.0, 0.0
     # Lyapunov equation f'P + P f = -I as 16 linear equations in P (row-major index 4i + j):
     # (f'P)_ij = sum_k f_ki P_kj, (P f)_ij = sum_k P_ik f_kj.
@@ -561,11 +654,6 @@ def _settle_data_py(f, g, c_ltr, c_ay, d_ay_v, dfin, lyap, rhs, chol, xeq, tmp):
                 chol[i, i] = math.sqrt(acc)
             else:
                 chol[i, j] = acc / chol[j, j]
-    ltr_eq = 0.0
-    ay_eq = d_ay_v * dfin
-    for i in range(4):
-        ltr_eq += c_ltr[i] * xeq[i]
-        ay_eq += c_ay[i] * xeq[i]
     # c P^-1 c' = |L^-1 c'|^2 (P = L L').
     gl = 0.0
     ga = 0.0
@@ -584,178 +672,304 @@ def _settle_data_py(f, g, c_ltr, c_ay, d_ay_v, dfin, lyap, rhs, chol, xeq, tmp):
     return True, ltr_eq, ay_eq, gl, ga
 
 
+# Per-lane bookkeeping, column = lane: integers (li) and floats (lf).
+_I_SID, _I_K, _I_ROW, _I_GROUP, _I_PLANT, _I_NEXT, _I_CONST, _I_VIOL, _I_SDMODE = range(9)
+_I_ROWS = 9
+_F_PEAK, _F_TPEAK, _F_DFIN, _F_SDV, _F_SDOK, _F_LTREQ, _F_AYEQ, _F_GAML, _F_GAMA = range(9)
+_F_ROWS = 9
+
+
+def _load_py(l, nxt, step, w, li, lf, packed, delta, k_const, plant, steer, v0, gain, group, group_failed,
+             n, stop, check_every, out_f, out_i):
+    """Put the worker's next scenario (nxt, nxt + step, ...) that still has to run into lane l.
+    A scenario whose group has already failed is finished on the spot (aborted, nothing
+    simulated). Returns (the next scenario index, whether lane l got one)."""
+    n_s = plant.shape[0]
+    while nxt < n_s:
+        s = nxt
+        nxt += step
+        grp = group[s]
+        if stop and group_failed[grp] != 0:
+            out_f[0, s] = 0.0
+            out_f[1, s] = 0.0
+            out_f[2, s] = 0.0
+            out_f[3, s] = v0[s]
+            out_f[4, s] = 0.0
+            out_i[0, s] = 0
+            out_i[1, s] = 1
+            continue
+        p = plant[s]
+        r = steer[s]
+        for j in range(23):
+            w[j * _LANES + l] = packed[p, j]
+        w[_R_XB * _LANES + l] = 0.0
+        w[_R_XR * _LANES + l] = 0.0
+        w[_R_XP * _LANES + l] = 0.0
+        w[_R_XF * _LANES + l] = 0.0
+        w[_R_V * _LANES + l] = v0[s]
+        w[_R_KG * _LANES + l] = gain[s]
+        li[_I_SID, l] = s
+        li[_I_K, l] = 0
+        li[_I_ROW, l] = r
+        li[_I_GROUP, l] = grp
+        li[_I_PLANT, l] = p
+        li[_I_NEXT, l] = check_every  # step count of the next group / settle check (no modulo per step)
+        li[_I_CONST, l] = k_const[r]
+        li[_I_VIOL, l] = 0
+        li[_I_SDMODE, l] = -1  # the settle data cache is valid for the (mode, speed) it was computed at
+        lf[_F_PEAK, l] = 0.0
+        lf[_F_TPEAK, l] = 0.0
+        lf[_F_DFIN, l] = delta[r, 2 * n]
+        lf[_F_SDV, l] = -1.0
+        lf[_F_SDOK, l] = 0.0
+        return nxt, True
+    return nxt, False
+
+
+def _finish_py(l, k_stop, aborted, dt, w, o, li, lf, out_f, out_i):
+    """Write the result of lane l's scenario, stopped after k_stop steps."""
+    s = li[_I_SID, l]
+    out_f[0, s] = lf[_F_PEAK, l]
+    out_f[1, s] = lf[_F_TPEAK, l]
+    out_f[2, s] = k_stop * dt
+    out_f[3, s] = w[_R_V * _LANES + l]
+    out_f[4, s] = o[_O_LTR * _LANES + l]
+    out_i[0, s] = li[_I_VIOL, l]
+    out_i[1, s] = 1 if aborted else 0
+
+
+def _move_py(src, dst, w, li, lf, chol, xeq):
+    """Move lane src (coefficients, state, bookkeeping, settle data) to lane dst."""
+    for j in range(_W_ROWS):
+        w[j * _LANES + dst] = w[j * _LANES + src]
+    for j in range(_I_ROWS):
+        li[j, dst] = li[j, src]
+    for j in range(_F_ROWS):
+        lf[j, dst] = lf[j, src]
+    for i in range(4):
+        xeq[dst, i] = xeq[src, i]
+        for j in range(4):
+            chol[dst, i, j] = chol[src, i, j]
+
+
+def _settle_py(l, w, o, li, lf, chol, xeq, a3, bd3, bu2, cay3, day2, cltr2, thr, umax, braking, vmin, limit, tol,
+               f, g, cay_v, lyap, rhs, tmp):
+    """The settle test of lane l after its step (module docstring). Returns True if the
+    scenario may stop now; lf[_F_PEAK, l] then holds the peak to report (the larger of the
+    sampled peak and the bound on the rest of the run)."""
+    md = o[_O_MODE * _LANES + l]
+    # One linear mode through the whole step, and (proved below) for good.
+    if md == 3.0 or md == 2.0:
+        return False
+    m1 = 1 if md == 1.0 else 0
+    if m1 == 1 and braking:
+        return False  # braking: v keeps changing, the loop is not LTI
+    v = w[_R_V * _LANES + l]
+    kg = w[_R_KG * _LANES + l]
+    if m1 != li[_I_SDMODE, l] or v != lf[_F_SDV, l]:
+        p = li[_I_PLANT, l]
+        a = a3[p]
+        bd = bd3[p]
+        bu = bu2[p]
+        cay = cay3[p]
+        day = day2[p]
+        vv = v if v > vmin else vmin
+        wi = 1.0 / vv
+        w2 = wi * wi
+        day_v = day[0] * vv + day[1] + day[2] * wi + day[3] * w2
+        for j in range(4):
+            cay_v[j] = cay[0, j] * vv + cay[1, j] + cay[2, j] * wi + cay[3, j] * w2
+        kk = kg if m1 == 1 else 0.0
+        for i in range(4):
+            g[i] = bd[0, i] + bd[1, i] * wi + bd[2, i] * w2 + bu[i] * kk * day_v
+            for j in range(4):
+                f[i, j] = a[0, i, j] + a[1, i, j] * wi + a[2, i, j] * w2 + bu[i] * kk * cay_v[j]
+        ok, ltr_eq, ay_eq, gam_l, gam_a = _settle_data(f, g, cltr2[p], cay_v, day_v, lf[_F_DFIN, l], lyap, rhs,
+                                                       chol[l], xeq[l], tmp, m1, kg, thr, umax)
+        lf[_F_SDOK, l] = 1.0 if ok else 0.0
+        lf[_F_LTREQ, l] = ltr_eq
+        lf[_F_AYEQ, l] = ay_eq
+        lf[_F_GAML, l] = gam_l
+        lf[_F_GAMA, l] = gam_a
+        li[_I_SDMODE, l] = m1
+        lf[_F_SDV, l] = v
+    if lf[_F_SDOK, l] == 0.0:
+        return False
+    # sqrt(V) = |L' e| with e = x - x_eq (P = L L').
+    c = chol[l]
+    e0 = w[_R_XB * _LANES + l] - xeq[l, 0]
+    e1 = w[_R_XR * _LANES + l] - xeq[l, 1]
+    e2 = w[_R_XP * _LANES + l] - xeq[l, 2]
+    e3 = w[_R_XF * _LANES + l] - xeq[l, 3]
+    q0 = c[0, 0] * e0 + c[1, 0] * e1 + c[2, 0] * e2 + c[3, 0] * e3
+    q1 = c[1, 1] * e1 + c[2, 1] * e2 + c[3, 1] * e3
+    q2 = c[2, 2] * e2 + c[3, 2] * e3
+    q3 = c[3, 3] * e3
+    rv = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+    ay_eq = lf[_F_AYEQ, l]
+    gam_a = lf[_F_GAMA, l]
+    ay_hi = abs(ay_eq) + gam_a * rv
+    ay_lo = abs(ay_eq) - gam_a * rv
+    if m1 == 0 and not (ay_hi < thr):
+        return False  # could switch on later
+    if m1 == 1 and not (ay_lo > thr and abs(kg) * ay_hi < umax):
+        return False  # could switch off or saturate later
+    peak = lf[_F_PEAK, l]
+    bound = abs(lf[_F_LTREQ, l]) + lf[_F_GAML, l] * rv
+    if bound > peak + tol:
+        return False
+    if bound > limit and not (peak > limit):
+        return False  # keep simulating rather than report a failure the slack may invent
+    if bound > peak:
+        lf[_F_PEAK, l] = bound
+    return True
+
+
 def _kernel_py(packed, a3, bd3, bu2, cay3, day2, cltr2, delta, k_const, plant, steer, v0, gain, group,
                group_failed, dt, n, thr, umax, braking, inv_m, vmin, limit, stop, tol,
-               check_every, out_f, out_i):
-    h2 = 0.5 * dt
-    h6 = dt / 6.0
-    for s in prange(plant.shape[0]):
-        p = plant[s]
-        i_in = steer[s]
-        kg = gain[s]
-        g_id = group[s]
-        cf = packed[p]
-        cl2 = cf[21]
-        cl3 = cf[22]
+               check_every, n_workers, out_f, out_i):
+    # Worker c takes scenarios c, c + n_workers, ... (interleaved: neighbouring scenarios of a
+    # design set cost alike, so the workers' loads balance).
+    for c in prange(n_workers):
+        _worker(np.int64(c), packed, a3, bd3, bu2, cay3, day2, cltr2, delta, k_const, plant, steer, v0, gain, group,
+                group_failed, dt, n, thr, umax, braking, inv_m, vmin, limit, stop, tol, check_every, n_workers,
+                out_f, out_i)
+
+
+def _worker_py(first, packed, a3, bd3, bu2, cay3, day2, cltr2, delta, k_const, plant, steer, v0, gain, group,
+               group_failed, dt, n, thr, umax, braking, inv_m, vmin, limit, stop, tol, check_every, n_workers,
+               out_f, out_i):
+    """Simulate scenarios first, first + n_workers, ... in lanes (see ``_LANES``)."""
+    if True:
+        w = np.zeros(_W_ROWS * _LANES)
+        o = np.zeros(_O_ROWS * _LANES)
+        li = np.zeros((_I_ROWS, _LANES), dtype=np.int64)
+        lf = np.zeros((_F_ROWS, _LANES))
+        fin = np.zeros(_LANES, dtype=np.uint8)
+        chol = np.zeros((_LANES, 4, 4))
+        xeq = np.zeros((_LANES, 4))
         # Settle-test scratch (dense model at the current speed).
         f = np.zeros((4, 4))
         g = np.zeros(4)
         cay_v = np.zeros(4)
         lyap = np.zeros((16, 16))
         rhs = np.zeros(16)
-        chol = np.zeros((4, 4))
-        xeq = np.zeros(4)
         tmp = np.zeros((4, 4))
-        xb = 0.0
-        xr = 0.0
-        xp = 0.0
-        xf = 0.0
-        v = v0[s]
-        peak = 0.0
-        t_peak = 0.0
-        violated = False
-        aborted = False
-        kc = k_const[i_in]
-        dfin = delta[i_in, 2 * n]
-        # Cache of the settle data: valid for the (mode, speed) it was computed at.
-        sd_mode = -1
-        sd_v = -1.0
-        sd_ok = False
-        ltr_eq = 0.0
-        ay_eq = 0.0
-        gam_l = 0.0
-        gam_a = 0.0
-        k_stop = n
-        ltr = 0.0
-        next_check = check_every  # step count of the next group / settle check (no modulo per step)
-        if stop and group_failed[g_id] != 0:
-            aborted = True
-            k_stop = 0
-        else:
-            for k in range(n):
-                d0 = delta[i_in, 2 * k]
-                dh = delta[i_in, 2 * k + 1]
-                d1 = delta[i_in, 2 * k + 2]
-                b1, r1, p1, f1, v1, m1 = _stage(cf, xb, xr, xp, xf, v, d0, kg, thr, umax, braking, inv_m, vmin)
-                b2, r2, p2, f2, v2, m2 = _stage(cf, xb + h2 * b1, xr + h2 * r1, xp + h2 * p1, xf + h2 * f1,
-                                                v + h2 * v1, dh, kg, thr, umax, braking, inv_m, vmin)
-                b3, r3, p3, f3, v3, m3 = _stage(cf, xb + h2 * b2, xr + h2 * r2, xp + h2 * p2, xf + h2 * f2,
-                                                v + h2 * v2, dh, kg, thr, umax, braking, inv_m, vmin)
-                b4, r4, p4, f4, v4, m4 = _stage(cf, xb + dt * b3, xr + dt * r3, xp + dt * p3, xf + dt * f3,
-                                                v + dt * v3, d1, kg, thr, umax, braking, inv_m, vmin)
-                xb += h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-                xr += h6 * (r1 + 2.0 * r2 + 2.0 * r3 + r4)
-                xp += h6 * (p1 + 2.0 * p2 + 2.0 * p3 + p4)
-                xf += h6 * (f1 + 2.0 * f2 + 2.0 * f3 + f4)
-                v += h6 * (v1 + 2.0 * v2 + 2.0 * v3 + v4)
-                if v < vmin:
-                    v = vmin
-                ltr = cl2 * xp + cl3 * xf
-                al = abs(ltr)
-                if not (al < math.inf):  # inf or nan: the loop diverged
-                    peak = math.inf
-                    t_peak = (k + 1) * dt
-                    violated = True
-                    k_stop = k + 1
-                    break
-                if al > peak:
-                    peak = al
-                    t_peak = (k + 1) * dt
-                    if peak > limit:
-                        violated = True
-                        if stop:
-                            group_failed[g_id] = 1
-                            k_stop = k + 1
-                            break
-                if k + 1 < next_check:
-                    continue
-                next_check += check_every
-                if stop and group_failed[g_id] != 0:
-                    aborted = True
-                    k_stop = k + 1
-                    break
-                if tol < 0.0 or k + 1 < kc:
-                    continue
-                # Settle test: one linear mode through the whole step, and (proved below) for good.
-                if m1 != m2 or m2 != m3 or m3 != m4 or m1 == 2:
-                    continue
-                if m1 == 1 and braking:
-                    continue  # braking: v keeps changing, the loop is not LTI
-                if m1 != sd_mode or v != sd_v:
-                    a = a3[p]
-                    bd = bd3[p]
-                    bu = bu2[p]
-                    cay = cay3[p]
-                    day = day2[p]
-                    vv = v if v > vmin else vmin
-                    w = 1.0 / vv
-                    w2 = w * w
-                    day_v = day[0] * vv + day[1] + day[2] * w + day[3] * w2
-                    for j in range(4):
-                        cay_v[j] = cay[0, j] * vv + cay[1, j] + cay[2, j] * w + cay[3, j] * w2
-                    kk = kg if m1 == 1 else 0.0
-                    for i in range(4):
-                        g[i] = bd[0, i] + bd[1, i] * w + bd[2, i] * w2 + bu[i] * kk * day_v
-                        for j in range(4):
-                            f[i, j] = a[0, i, j] + a[1, i, j] * w + a[2, i, j] * w2 + bu[i] * kk * cay_v[j]
-                    sd_ok, ltr_eq, ay_eq, gam_l, gam_a = _settle_data(f, g, cltr2[p], cay_v, day_v, dfin, lyap,
-                                                                        rhs, chol, xeq, tmp)
-                    sd_mode = m1
-                    sd_v = v
-                if not sd_ok:
-                    continue
-                # sqrt(V) = |L' e| with e = x - x_eq (P = L L').
-                e0 = xb - xeq[0]
-                e1 = xr - xeq[1]
-                e2 = xp - xeq[2]
-                e3 = xf - xeq[3]
-                q0 = chol[0, 0] * e0 + chol[1, 0] * e1 + chol[2, 0] * e2 + chol[3, 0] * e3
-                q1 = chol[1, 1] * e1 + chol[2, 1] * e2 + chol[3, 1] * e3
-                q2 = chol[2, 2] * e2 + chol[3, 2] * e3
-                q3 = chol[3, 3] * e3
-                rv = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
-                ay_hi = abs(ay_eq) + gam_a * rv
-                ay_lo = abs(ay_eq) - gam_a * rv
-                if m1 == 0 and not (ay_hi < thr):
-                    continue  # could switch on later
-                if m1 == 1 and not (ay_lo > thr and abs(kg) * ay_hi < umax):
-                    continue  # could switch off or saturate later
-                bound = abs(ltr_eq) + gam_l * rv
-                if bound > peak + tol:
-                    continue
-                if bound > limit and not (peak > limit):
-                    continue  # keep simulating rather than report a failure the slack may invent
-                if bound > peak:
-                    peak = bound
-                k_stop = k + 1
+        nxt = first
+        n_act = 0
+        while n_act < _LANES:
+            nxt, ok = _load(n_act, nxt, n_workers, w, li, lf, packed, delta, k_const, plant, steer, v0, gain, group,
+                            group_failed, n, stop, check_every, out_f, out_i)
+            if not ok:
                 break
-        out_f[0, s] = peak
-        out_f[1, s] = t_peak
-        out_f[2, s] = k_stop * dt
-        out_f[3, s] = v
-        out_f[4, s] = ltr
-        out_i[0, s] = 1 if violated else 0
-        out_i[1, s] = 1 if aborted else 0
+            n_act += 1
+        while n_act > 0:
+            for l in range(n_act):
+                r = li[_I_ROW, l]
+                j = 2 * li[_I_K, l]
+                w[_R_D0 * _LANES + l] = delta[r, j]
+                w[_R_DH * _LANES + l] = delta[r, j + 1]
+                w[_R_D1 * _LANES + l] = delta[r, j + 2]
+            _lanes_step(w, o, min(_LANES, (n_act + _VECTOR_WIDTH - 1) // _VECTOR_WIDTH * _VECTOR_WIDTH), dt, thr,
+                        umax, braking, inv_m, vmin)
+            for l in range(n_act):
+                w[_R_XB * _LANES + l] = o[0 * _LANES + l]
+                w[_R_XR * _LANES + l] = o[1 * _LANES + l]
+                w[_R_XP * _LANES + l] = o[2 * _LANES + l]
+                w[_R_XF * _LANES + l] = o[3 * _LANES + l]
+                w[_R_V * _LANES + l] = o[4 * _LANES + l]
+            # Bookkeeping of every lane after its step k -> k + 1 (peak, limit, group, settle, horizon).
+            for l in range(n_act):
+                k = li[_I_K, l] + 1
+                li[_I_K, l] = k
+                fin[l] = 1
+                al = abs(o[_O_LTR * _LANES + l])
+                if not (al < math.inf):  # inf or nan: the loop diverged
+                    lf[_F_PEAK, l] = math.inf
+                    lf[_F_TPEAK, l] = k * dt
+                    li[_I_VIOL, l] = 1
+                    _finish(l, k, False, dt, w, o, li, lf, out_f, out_i)
+                    continue
+                if al > lf[_F_PEAK, l]:
+                    lf[_F_PEAK, l] = al
+                    lf[_F_TPEAK, l] = k * dt
+                    if al > limit:
+                        li[_I_VIOL, l] = 1
+                        if stop:
+                            group_failed[li[_I_GROUP, l]] = 1
+                            _finish(l, k, False, dt, w, o, li, lf, out_f, out_i)
+                            continue
+                if k >= li[_I_NEXT, l]:
+                    li[_I_NEXT, l] += check_every
+                    if stop and group_failed[li[_I_GROUP, l]] != 0:
+                        _finish(l, k, True, dt, w, o, li, lf, out_f, out_i)
+                        continue
+                    if tol >= 0.0 and k >= li[_I_CONST, l]:
+                        if _settle(l, w, o, li, lf, chol, xeq, a3, bd3, bu2, cay3, day2, cltr2, thr, umax, braking,
+                                   vmin, limit, tol, f, g, cay_v, lyap, rhs, tmp):
+                            _finish(l, k, False, dt, w, o, li, lf, out_f, out_i)
+                            continue
+                if k == n:
+                    _finish(l, k, False, dt, w, o, li, lf, out_f, out_i)
+                    continue
+                fin[l] = 0
+            # Refill the lanes whose scenario finished; with no scenario left, the last live lane
+            # moves into the gap.
+            l = 0
+            while l < n_act:
+                if fin[l] == 0:
+                    l += 1
+                    continue
+                nxt, ok = _load(l, nxt, n_workers, w, li, lf, packed, delta, k_const, plant, steer, v0, gain, group,
+                                group_failed, n, stop, check_every, out_f, out_i)
+                if ok:
+                    fin[l] = 0
+                    l += 1
+                    continue
+                n_act -= 1
+                if l < n_act:
+                    _move(n_act, l, w, li, lf, chol, xeq)
+                    fin[l] = fin[n_act]
 
 
-_stage = _stage_py
+_lane_stage = _lane_stage_py
+_lanes_step = _lanes_step_py
 _solve = _solve_py
 _settle_data = _settle_data_py
+_load = _load_py
+_finish = _finish_py
+_move = _move_py
+_settle = _settle_py
+_worker = _worker_py
 _KERNEL = None
 
 
 def _kernel():
     """Compile (or load from numba's cache) the kernel on first use."""
-    global _KERNEL, _stage, _solve, _settle_data, prange
+    global _KERNEL, _lane_stage, _lanes_step, _solve, _settle_data, _load, _finish, _move, _settle, _worker, prange
     if _KERNEL is None:
         import numba
 
         prange = numba.prange
-        _stage = numba.njit(cache=True, nogil=True)(_stage_py)
-        _solve = numba.njit(cache=True, nogil=True)(_solve_py)
-        _settle_data = numba.njit(cache=True, nogil=True)(_settle_data_py)
+        jit = numba.njit(cache=True, nogil=True)
+        _lane_stage = numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")(_lane_stage_py)
+        _lanes_step = numba.njit(cache=True, nogil=True, error_model="numpy")(_lanes_step_py)
+        _solve = jit(_solve_py)
+        _settle_data = jit(_settle_data_py)
+        _load = jit(_load_py)
+        _finish = jit(_finish_py)
+        _move = jit(_move_py)
+        _settle = jit(_settle_py)
+        _worker = jit(_worker_py)
         _KERNEL = numba.njit(cache=True, parallel=True, nogil=True)(_kernel_py)
     return _KERNEL
+
+
+def _workers(n_scenarios: int) -> int:
+    """Workers for a batch: one per numba thread, but each with enough scenarios to fill lanes."""
+    import numba
+
+    return max(1, min(numba.get_num_threads(), n_scenarios // _MIN_SCENARIOS_PER_WORKER))
 
 
 # --------------------------------------------------------------------------- reference
