@@ -1,6 +1,6 @@
 """Time the LMIs of the sliding-mode design (rolldesign.lmi) and whole designs (rolldesign.slidingmode).
 
-    /work/venv/bin/python benchmarks/bench_lmi.py [--repeat N]
+    python benchmarks/bench_lmi.py [--repeat N]
 
 1. One LMI of each kind on the LMI paper's bus at 40 m/s: (14) in P for the placed K, (15) in
    X, Y, (15) with the gain bound; and one pole placement. Median of N solves, each including

@@ -2,9 +2,9 @@
 roll angle, roll rate, LTR, yaw rate and sideslip over its step test, uncontrolled and with the
 sliding-mode law, beside the paper's values; and the sensitivity to the choices the text leaves open.
 
-    /work/venv/bin/python docs/lmi_table1.py                       # specs/lmi_bus.yaml
-    /work/venv/bin/python docs/lmi_table1.py --sensitivity         # + ratio fit, brake limit, P scale
-    /work/venv/bin/python docs/lmi_table1.py path/to/spec.yaml
+    python docs/lmi_table1.py                       # specs/lmi_bus.yaml
+    python docs/lmi_table1.py --sensitivity         # + ratio fit, brake limit, P scale
+    python docs/lmi_table1.py path/to/spec.yaml
 
 This is the documented script until `rolldesign simulate` exists; the work is done by the library
 function rolldesign.slidingmode.paper_step_test.

@@ -2,7 +2,7 @@
 the |LTR_d| each one produces on the paper's car (MMST Table 2, h = 0.85 m, 34.4 m/s) without
 control and with the gain the paper's spec gives for that height.
 
-    /work/venv/bin/python docs/plot_maneuvers.py      # writes docs/img/maneuvers*.png
+    python docs/plot_maneuvers.py      # writes docs/img/maneuvers*.png
 """
 
 from __future__ import annotations
