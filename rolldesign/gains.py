@@ -315,7 +315,7 @@ def _expm_times(a: np.ndarray, s: float, x: np.ndarray) -> np.ndarray:
     for j in range(1, 30):
         term = (a @ term) * (s / j)
         out += term
-        if not np.any(np.abs(term) > 1e-17 * np.abs(out)):
+        if not (np.abs(term) > 1e-17 * np.abs(out)).any():  # the method: np.any costs 3 x the test
             break
     return out
 
