@@ -10,6 +10,7 @@
 
 Prints wall times and scenarios simulated per second. The first call of the kernel compiles it
 (or loads numba's cache); that time is printed separately and excluded from the rest.
+benchmarks/run.py runs the workloads of issue 8 against their baselines (docs/performance.md).
 """
 
 from __future__ import annotations
