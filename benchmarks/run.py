@@ -1,6 +1,6 @@
 """Benchmarks of issue 8: the workloads W1-W4 against the baselines of benchmarks/baselines.py, one table.
 
-    /work/venv/bin/python benchmarks/run.py [--quick] [--plot docs/img/performance.png] [--json FILE]
+    python benchmarks/run.py [--quick] [--plot docs/img/performance.png] [--json FILE]
 
 Workloads:
 
