@@ -15,6 +15,7 @@ import re
 from collections.abc import Mapping
 
 from .errors import Problem
+from . import spec as spec_mod
 from .spec import MAX_AXIS_VALUES, MAX_BANK_SIZE, SCHEMA_VERSION, AxisRange, Spec, axis_range_is_exact, axis_values
 
 # C99 + C11 + C23 keywords and C++ (through C++20) keywords and alternative tokens: the name
@@ -343,6 +344,9 @@ def _check_design(spec: Spec, add) -> None:
         for i, v in enumerate(design.speeds_mps):
             if v > vmax:
                 add(f"design.speeds_mps[{i}]", f"must be <= limits.max_speed_mps = {_fmt(vmax)}, got {_fmt(v)}")
+            elif not v > spec_mod.MIN_SPEED_MPS:
+                add(f"design.speeds_mps[{i}]", f"must exceed {_fmt(spec_mod.MIN_SPEED_MPS)} m/s (the single-track "
+                                               f"model (3) is singular at standstill), got {_fmt(v)}")
     for i, v in enumerate(spec.sliding_mode.speeds_mps):
         if v > vmax:
             add(f"sliding_mode.speeds_mps[{i}]", f"must be <= limits.max_speed_mps = {_fmt(vmax)}, got {_fmt(v)}")

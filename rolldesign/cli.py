@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import shlex
+import os
 import sys
 from pathlib import Path
 from typing import List, Optional
@@ -518,6 +519,10 @@ def verify(
 
 def main() -> None:
     """Console-script entry point."""
+    # Every matrix here is tiny (4x4 LMIs, 2x2 ZOHs): OpenBLAS's thread pool only costs, and on a
+    # busy machine one expm of a 4x4 waited 9 ms for it (docs/performance.md). Set before numpy
+    # loads (nothing above imports it); a user's own setting wins. Results are bit-identical.
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     try:
         app(args=hoist_global_flags(sys.argv[1:]), prog_name="rolldesign")
     except SystemExit:

@@ -161,6 +161,7 @@ class _Evaluator:
         self.simulate = simulate  # sim.simulate_batch, or sim.simulate_reference for the reference path
         self.scenarios, self.inputs, self.input_of = design_scenarios(spec)
         self.plants: PlantTable = plant_table(veh, [p.params for p in points])
+        self.labels = [p.label for p in points]  # by position in `points`, as `idx`
         self.settings = LoopSettings.from_spec(spec)
         self.speeds = np.array([s.speed_mps for s in self.scenarios])
         self.calls = 0
@@ -183,6 +184,14 @@ class _Evaluator:
         self.calls += 1
         self.scenarios_run += batch.size
         peak = res.peak_ltr.reshape(len(idx), n_s)
+        bad = ~np.isfinite(peak)
+        if bad.any():
+            # NaN > limit is False: without this a NaN peak would count as holding.
+            j, s = map(int, np.argwhere(bad)[0])
+            raise DesignError("gains", f"grid point {self.labels[idx[j]]}: the simulation of "
+                                       f"{_scenario_text(self.scenarios[order[j, s]])} at K = {gains[j]:g} "
+                                       f"gives a non-finite peak |LTR_d| ({peak[j, s]!r}): a numerical fault; "
+                                       "check design.time_step_s and the vehicle parameters")
         worst_j = np.argmax(peak, axis=1)
         rows = np.arange(len(idx))
         return _Evaluation(

@@ -87,7 +87,7 @@ __all__ = [
 
 # Braking stops at this speed: A(v) has 1/v and 1/v^2 entries (eq. (3)). At 1 m/s a_y is below
 # 0.02 m/s^2 per degree of road-wheel angle, so no activation threshold is crossed there.
-MIN_SPEED_MPS = 1.0
+from .spec import MIN_SPEED_MPS  # noqa: E402  (defined with the schema: validation checks it)
 # The settle test costs a few hundred flops; checking it every 10 ms of simulated time keeps its
 # cost below 1 % of the integration and delays an exit by at most 10 ms.
 _SETTLE_CHECK_INTERVAL_S = 0.01

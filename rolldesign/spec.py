@@ -23,6 +23,9 @@ SCHEMA_VERSION = 1
 MAX_BANK_SIZE = 4096
 # Cap on the number of values in one grid axis (a `{from, to, step}` range is expanded).
 MAX_AXIS_VALUES = 1000
+# The simulators' speed floor (m/s): A(v) of eq. (3) has 1/v and 1/v^2 entries, so braking stops
+# here and design speeds must exceed it (checked at load time, checks.py).
+MIN_SPEED_MPS = 1.0
 
 
 class _Model(BaseModel):

@@ -658,3 +658,15 @@ def test_a_nan_reaching_the_design_is_a_design_error_naming_the_point(tmp_path, 
     with pytest.raises(DesignError) as exc:
         design_mod.design(ls.spec, source_name="x.yaml")
     assert "[estimator]" in exc.value.format() and "h=0.6 k=36000 c=5000" in exc.value.format()
+
+
+def test_design_speed_at_the_simulator_floor_is_a_spec_error_with_its_line(tmp_path):
+    from rolldesign.loader import load_spec_text
+    from rolldesign.errors import SpecError
+
+    text = spec_text("mmst_table2", overrides={"design": {"speeds_mps": [34.4, 0.5]}})
+    with pytest.raises(SpecError) as exc:
+        load_spec_text(text, "x.yaml")
+    line = 1 + next(i for i, ln in enumerate(text.splitlines()) if ln.strip() == "- 0.5")
+    assert exc.value.format() == (f"error: x.yaml:{line}: design.speeds_mps[1]: must exceed 1 m/s (the single-track "
+                                  "model (3) is singular at standstill), got 0.5")
