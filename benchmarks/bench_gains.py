@@ -1,6 +1,6 @@
 """Time the gain synthesis (rolldesign.gains.tune_gains) and the simulator behind it.
 
-    /work/venv/bin/python benchmarks/bench_gains.py [--threads N]
+    python benchmarks/bench_gains.py [--threads N]
 
 1. The paper's spec (specs/mmst_table2.yaml: 8 heights x 1 step steer x 1 speed).
 2. A large design set: 8 heights x all 7 maneuver types x 7 speeds (16 .. 40 m/s), on_infeasible
