@@ -120,6 +120,15 @@ def physical_checks(spec: Spec, lines: Mapping[str, int]) -> list[Problem]:
 
 
 # --------------------------------------------------------------------------- name
+def name_problems(name: str) -> list[str]:
+    """Why ``name`` cannot be a spec name (empty if it can): the rules of ``name`` at load time."""
+    out: list[str] = []
+    if not 1 <= len(name) <= 48:
+        out.append("must have 1 to 48 characters")
+    _check_name(name, lambda _path, msg: out.append(msg))
+    return out
+
+
 def _check_name(name: str, add) -> None:
     if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", name):
         add("name", f"must be a C identifier (letters, digits and '_', not starting with a digit), got {name!r}: "

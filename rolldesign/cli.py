@@ -259,7 +259,15 @@ def init(
 
         if path.exists() and not force:
             raise SpecError(f"{path}: already exists (use --force to overwrite)")
-        write_artifacts({path.name: init_spec_text()}, path.parent if str(path.parent) else Path("."))
+        text = init_spec_text()
+        # Name the vehicle after the file (specs/my_car.yaml -> my_car) when that is a valid
+        # name: the example's own name would collide with the bundled spec's artifacts.
+        from .checks import name_problems
+
+        stem = path.stem
+        if not name_problems(stem):
+            text = text.replace("\nname: mmst_table2\n", f"\nname: {stem}\n", 1)
+        write_artifacts({path.name: text}, path.parent if str(path.parent) else Path("."))
         _info(f"wrote {path}; edit it, then: rolldesign validate {path}")
 
     _run(body)

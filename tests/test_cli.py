@@ -96,6 +96,9 @@ def test_init_writes_a_valid_spec(tmp_path):
     r = run("init", p)
     assert r.exit_code == 0, r.output
     assert run("validate", p).exit_code == 0
+    assert "\nname: my_car\n" in p.read_text()  # named after the file, not the bundled spec
+    q = tmp_path / "my-car.yaml"  # not a C identifier: the example's name is kept
+    assert run("init", q).exit_code == 0 and "\nname: mmst_table2\n" in q.read_text()
     assert run("init", p).exit_code == 2  # refuses to overwrite
     assert run("init", p, "--force").exit_code == 0
 
