@@ -146,6 +146,18 @@ def _design_located(ls):
         raise
 
 
+def _verify_located(d, ls):
+    """``verify.run_verify`` of a design with a progress bar, its errors located in the spec's file."""
+    from .verify import run_verify
+
+    try:
+        with _Progress(f"{d.spec.name}: verify") as prog:
+            return run_verify(d, progress=None if prog is None else lambda done, total, what: prog(done, total))
+    except RolldesignError as exc:
+        _locate(exc, ls)
+        raise
+
+
 def _build(paths: list[Path]) -> dict[str, str]:
     from .emit import emit_all
 
@@ -441,16 +453,7 @@ def report(
         files = {}
         for ls in _load_all(_spec_paths(specs)):
             d = _design_located(ls)
-            verified = None
-            if with_verify and d.gains is not None:
-                from .verify import run_verify
-
-                try:
-                    with _Progress(f"{d.spec.name}: verify") as prog:
-                        verified = run_verify(d, progress=None if prog is None else lambda k, n, what: prog(k, n))
-                except RolldesignError as exc:
-                    _locate(exc, ls)
-                    raise
+            verified = _verify_located(d, ls) if with_verify and d.gains is not None else None
             with _Progress(f"{d.spec.name}: simulating") as prog:
                 content = rep.report_content(d, monte_carlo_runs=monte_carlo, noise_std_ay_mps2=noise_std_ay,
                                              noise_std_phi_rad=math.radians(noise_std_roll), duration_s=duration,
@@ -500,16 +503,10 @@ def verify(
 
     def body():
         from .artifacts import write_artifacts
-        from .verify import CONTROLLED, run_verify, summary_table, verify_files
+        from .verify import CONTROLLED, summary_table, verify_files
 
         (ls,) = _load_all([spec])
-        d = _design_located(ls)
-        try:
-            with _Progress(f"{d.spec.name}: verify") as prog:
-                result = run_verify(d, progress=None if prog is None else lambda done, total, what: prog(done, total))
-        except RolldesignError as exc:
-            _locate(exc, ls)
-            raise
+        result = _verify_located(_design_located(ls), ls)
         files = verify_files(result)
         write_artifacts(files, out)
         _info(summary_table(result))
