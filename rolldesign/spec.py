@@ -376,7 +376,7 @@ class Verify(_Model):
     # `proportional`: each grid point with its own gain (the adaptive controller once the
     # estimator has the right model); `robust`: the worst-case grid point's gain at every point;
     # `none`: the uncontrolled car (reference; never makes `verify` fail).
-    controllers: Annotated[tuple[Literal["proportional", "robust", "none"], ...], Field(min_length=1)] = (
+    controllers: Annotated[tuple[Literal["proportional", "robust", "none", "sliding"], ...], Field(min_length=1)] = (
         "proportional", "none")
     speeds_mps: tuple[PosFloat, ...] = ()  # empty = design.speeds_mps
     horizon_s: Annotated[float, Field(gt=0, le=60)] = 3.0  # OCP horizon: |LTR_d| is maximised at its end

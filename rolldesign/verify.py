@@ -12,6 +12,18 @@ Plant and law (the design's own reading, ``rolldesign.sim``; MMST paper eq. (3),
     u  = sat(K a_y) while |a_y| > a_thr, else 0
     m v' = -|u| (design.speed_dynamics "braking"), v' = 0 ("constant")
 
+The ``sliding`` controller (a spec with ``sliding_mode.enabled``) is instead the full-state law of
+``slidingmode`` with the scheduled tables of the attacked grid point (``design.sliding.scheduled``,
+the estimator's selection assumed right)::
+
+    u = b_in (EQ(v) . x - G(v) sat(S(v) . x / Delta)),   b_in = brake_force_per_input
+
+with EQ, S, G linear in 1/v (or v) between the design speeds and clamped outside (``surface_at``);
+in the OCP sat(z) is the smooth clip (sqrt((z + 1)^2 + e^2) - sqrt((z - 1)^2 + e^2)) / 2, e = 0.01,
+and the speed interpolation CasADi piecewise expressions (fmin/fmax clamp, one if_else per
+segment); its exact re-evaluation is ``closedloop.simulate`` + ``sliding_mode_controller`` (exact
+sat, the law sampled and held over design.time_step_s).
+
 The OCP (direct multiple shooting, CasADi + IPOPT with MUMPS). States ``[beta, psi_dot, phi_dot,
 phi, v, delta]``, the road-wheel angle a state with bounds ``|delta| <= delta_max``; the control is
 the steering rate r, piecewise constant on ``verify.intervals`` intervals of the horizon T with
@@ -52,8 +64,9 @@ import numpy as np
 from . import __version__
 from .design import Design
 from .errors import Problem, SpecError
-from .gains import Scenario, certified_peak_ltr, closed_loop, design_scenarios
+from .gains import Scenario, certified_peak_ltr, closed_loop, design_scenarios, l1_norm
 from .grid import GridPoint, worst_case_index
+from .models import VehicleParams
 from .sim import (MIN_SPEED_MPS, Batch, LoopSettings, PlantTable, SteeringInputs, horizon_steps, plant_table,
                   simulate_batch, trace_reference)
 from .spec import Verify
@@ -62,7 +75,7 @@ __all__ = ["Attempt", "ExactTrace", "VerifyCase", "VerifyResult", "run_verify", 
            "summary_table", "CONTROLLED"]
 
 # Controllers whose violation makes `verify` fail (the uncontrolled car is the reference).
-CONTROLLED = ("proportional", "robust")
+CONTROLLED = ("proportional", "robust", "sliding")
 # IPOPT outcomes that count as converged (anything else is recorded; its input is still re-simulated).
 _CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 # Smoothing constants (see the module docstring). |u| of the speed law is sqrt(u^2 + e^2) - e with
@@ -71,6 +84,9 @@ _CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 # law at every swing). The clip of the actuator limit: e as a fraction of the limit.
 _ABS_U_EPS_MPS2 = 0.1
 _SAT_EPS_FRACTION = 1e-3
+# sat(z), z = s / Delta, of the sliding law in the OCP: (sqrt((z + 1)^2 + e^2) - sqrt((z - 1)^2 + e^2)) / 2
+# with this e (at most e/2 below |sat| = 1 at the corners, exact slope 1/sqrt(1 + e^2) at 0).
+_SLIDING_SAT_EPS = 1e-2
 # The traces (and plots) cover the worst input's run up to max(T, t_peak) + this, s.
 _TRACE_TAIL_S = 1.0
 
@@ -85,8 +101,9 @@ class Attempt:
     start : str
         ``design_worst`` or ``l1`` (``verify.starts``).
     smoothing_mps2 : float or None
-        Width w of the smoothed threshold of this solve; None for a start, and for a solve of a law
-        with nothing to smooth (K = 0 or threshold 0).
+        Width w of the smoothed threshold of this solve; None for a start, for a solve of a law
+        with nothing to smooth (K = 0 or threshold 0), and for ``sliding`` (one solve per start,
+        its sat smoothed with the fixed e of ``_SLIDING_SAT_EPS``).
     status : str
         IPOPT's return status; ``start`` for the start itself; ``error: ...`` if CasADi raised.
     iterations : int
@@ -134,9 +151,11 @@ class VerifyCase:
     speed_mps : float
         Initial speed, m/s.
     controller : str
-        ``proportional`` (the point's gain), ``robust`` (the worst-case point's gain) or ``none``.
+        ``proportional`` (the point's gain), ``robust`` (the worst-case point's gain), ``none``, or
+        ``sliding`` (the scheduled sliding-mode law of the point, full state).
     gain : float
-        K of u = K a_y, physical sign (>= 0 stabilises), N per m/s^2; 0 for ``none``.
+        K of u = K a_y, physical sign (>= 0 stabilises), N per m/s^2; 0 for ``none`` and ``sliding``
+        (a state-feedback law with no scalar gain).
     peak_ltr : float
         Exact peak |LTR_d| of the worst input (``math.inf`` if the loop diverged).
     t_peak_s : float
@@ -149,7 +168,8 @@ class VerifyCase:
         Which attempt gave the worst input: ``"design_worst start"``, ``"l1 + IPOPT"`` or
         ``"l1 + IPOPT w=0.3"`` (the smoothing width, m/s^2).
     design_peak_ltr : float
-        The design set's worst peak |LTR_d| for this controller, point and speed (rolldesign.sim).
+        The design set's worst peak |LTR_d| for this controller, point and speed (rolldesign.sim;
+        for ``sliding`` closedloop.simulate with the exact sliding law).
     design_scenario : Scenario
         The design maneuver and fraction giving it (entered at ``speed_mps``).
     design_t_peak_s : float
@@ -159,7 +179,9 @@ class VerifyCase:
     l1_bound : float
         delta_max x the L1 norm of the always-active linear loop at this gain and speed (frozen),
         ``gains.certified_peak_ltr``: an upper bound of every peak when the law is linear (``none``,
-        or threshold 0 without saturation at constant speed); only a reference otherwise.
+        or threshold 0 without saturation at constant speed); only a reference otherwise. For
+        ``sliding``: delta_max x the L1 norm of its loop inside the boundary layer (sat(z) = z) at
+        the frozen speed, a reference (exact while the law stays linear at constant speed).
     attempts : tuple of Attempt
     t_s : (N + 1,) ndarray, s
         The OCP's nodes.
@@ -236,13 +258,67 @@ class VerifyResult:
 
 
 # --------------------------------------------------------------------------- the OCP
+@dataclass(frozen=True)
+class _SlidingLaw:
+    """The scheduled sliding-mode tables of one grid point (``design.sliding.scheduled``), as
+    ``slidingmode.surface_at`` reads them: rows at the design speeds, linear in q = 1/v
+    (``linear_in_inverse_speed``) or q = v between them, clamped at the ends."""
+
+    q: np.ndarray  # (n,) increasing knots: 1/v_j or v_j
+    inverse: bool
+    s_rows: np.ndarray  # (n, 4)
+    eq_rows: np.ndarray  # (n, 4), input unit per state unit
+    gains: np.ndarray  # (n,) input unit
+    boundary_layer: float
+    brake_force_per_input: float
+
+    @classmethod
+    def of(cls, sliding, grid_index: int) -> _SlidingLaw:
+        tab = sliding.scheduled
+        pts = [tab.point(grid_index, j) for j in range(tab.n_speeds)]
+        inverse = sliding.speed_interpolation == "linear_in_inverse_speed"
+        q = np.array([1.0 / float(v) if inverse else float(v) for v in sliding.speeds_mps])
+        order = np.argsort(q)
+        return cls(q=q[order], inverse=inverse, s_rows=np.array([pts[j].s_row for j in order]),
+                   eq_rows=np.array([pts[j].eq_row for j in order]),
+                   gains=np.array([pts[j].switching_gain for j in order]),
+                   boundary_layer=float(sliding.boundary_layer),
+                   brake_force_per_input=float(sliding.brake_force_per_input))
+
+    def at(self, ca, v):
+        """(S (4,), EQ (4,), G) at the speed expression ``v``: piecewise-linear CasADi expressions,
+        the argument clamped to the knots (fmin/fmax), one if_else per segment."""
+        n = len(self.q)
+        if n == 1:
+            return ca.DM(self.s_rows[0]), ca.DM(self.eq_rows[0]), float(self.gains[0])
+        q = ca.fmin(ca.fmax(1.0 / v if self.inverse else v, self.q[0]), self.q[-1])
+        out = []
+        for tab in (self.s_rows, self.eq_rows, self.gains[:, None]):
+            val = ca.DM(tab[-1])
+            for j in range(n - 2, -1, -1):  # segment j: q_j <= q < q_j+1 (the last closed)
+                th = (q - self.q[j]) / (self.q[j + 1] - self.q[j])
+                val = ca.if_else(q < self.q[j + 1], ca.DM(tab[j]) * (1.0 - th) + ca.DM(tab[j + 1]) * th, val)
+            out.append(val)
+        return out[0], out[1], out[2]
+
+    def linear_loop(self, veh: VehicleParams, params, v: float, sliding, grid_index: int):
+        """(A, B, C) of the law inside the boundary layer (sat(z) = z) at the frozen speed v."""
+        from .models import single_track
+        from .slidingmode import surface_at
+
+        c = surface_at(sliding, sliding.scheduled, grid_index, v)
+        m = single_track(veh, params, v)
+        row = self.brake_force_per_input * (c.eq_row - c.switching_gain / self.boundary_layer * c.s_row)
+        return m.a + np.outer(m.b_u, row), m.b_delta.copy(), m.c_ltr.copy()
+
+
 class _Ocp:
     """The multiple-shooting NLP of one grid point (parameters: gain K, width w, sign s), built
     once and solved for every speed, controller, start and width."""
 
     def __init__(self, plants: PlantTable, row: int, *, mass_kg: float, threshold: float, umax: float,
                  braking: bool, horizon_s: float, intervals: int, substeps: int, delta_max: float,
-                 rate_max: float, max_iter: int, tol: float):
+                 rate_max: float, max_iter: int, tol: float, sliding: _SlidingLaw | None = None):
         import casadi as ca
 
         self.n = n = int(intervals)
@@ -267,11 +343,17 @@ class _Ocp:
             bdv = bd[0] + bd[1] * iv + bd[2] * iv * iv
             ay = ca.dot(cay[0] * vv + cay[1] + cay[2] * iv + cay[3] * iv * iv, st) + \
                 (day[0] * vv + day[1] + day[2] * iv + day[3] * iv * iv) * de
-            if threshold > 0.0:
+            if sliding is not None:  # u = b_in (EQ(v) . x - G(v) sat(S(v) . x / Delta)), always on
+                s_row, eq_row, g = sliding.at(ca, vv)
+                z = ca.dot(s_row, st) / sliding.boundary_layer
+                e = _SLIDING_SAT_EPS
+                sat = 0.5 * (ca.sqrt((z + 1.0) ** 2 + e * e) - ca.sqrt((z - 1.0) ** 2 + e * e))
+                u = sliding.brake_force_per_input * (ca.dot(eq_row, st) - g * sat)
+            elif threshold > 0.0:
                 act = 0.5 * (1.0 + ca.tanh((ca.sqrt(ay * ay + (0.01 * p[1]) ** 2) - threshold) / p[1]))
+                u = p[0] * ay * act
             else:
-                act = 1.0  # threshold 0: the law is always on, nothing to smooth
-            u = p[0] * ay * act
+                u = p[0] * ay  # threshold 0: the law is always on, nothing to smooth
             if math.isfinite(umax):
                 e = _SAT_EPS_FRACTION * umax
                 u = 0.5 * (ca.sqrt((u + umax) ** 2 + e * e) - ca.sqrt((u - umax) ** 2 + e * e))
@@ -389,6 +471,40 @@ def _exact_peaks(plants, inputs: SteeringInputs, plant: int, speed: float, gain:
                                                speed_mps=np.full(s, speed), gain=np.full(s, gain)),
                          settings=settings, stop_at_violation=False)
     return res.peak_ltr, res.t_peak_s
+
+
+def _sliding_run(design: Design, i: int, speed: float, steering, su: _Setup, n_steps: int):
+    """The exact sliding-mode loop (``closedloop.simulate`` + ``slidingmode.sliding_mode_controller``,
+    the scheduled table of grid point ``i``, sampled law held over design.time_step_s) under
+    ``steering`` (t -> road-wheel angle) for ``n_steps`` steps. Returns the ClosedLoopResult, or
+    the error message if the loop diverged or braked below the model's speed floor."""
+    from .closedloop import simulate
+    from .errors import DesignError
+    from .slidingmode import sliding_mode_controller
+
+    sm = design.sliding
+    try:
+        return simulate(design.vehicle, design.points[i].params, speed_mps=speed, steering=steering,
+                        controller=sliding_mode_controller(sm, sm.scheduled, i), duration_s=n_steps * su.dt,
+                        time_step_s=su.dt, speed_dynamics=su.exact.speed_dynamics,
+                        max_brake_force_n=None if math.isinf(su.exact.max_brake_force_n)
+                        else su.exact.max_brake_force_n, min_speed_mps=MIN_SPEED_MPS)
+    except (DesignError, ValueError) as exc:  # ValueError: an RK4 stage braked through v = 0
+        return str(exc)
+
+
+def _sliding_peak(run) -> tuple[float, float]:
+    """(peak |LTR_d|, its time) of a ``_sliding_run``; (inf, 0) for a diverged loop."""
+    if isinstance(run, str):
+        return math.inf, 0.0
+    k = int(np.argmax(np.abs(run.ltr)))
+    return float(abs(run.ltr[k])), float(run.t[k])
+
+
+def _knot_steering(t_nodes: np.ndarray, knots: np.ndarray):
+    """t -> road-wheel angle, linear between the nodes and held after the last (as ``_steering_rows``)."""
+    t_nodes, knots = np.asarray(t_nodes, dtype=float), np.asarray(knots, dtype=float)
+    return lambda t: float(np.interp(t, t_nodes, knots))
 
 
 # --------------------------------------------------------------------------- the search
@@ -521,6 +637,10 @@ def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | No
         raise SpecError("verify: the spec has no `design` section, so there are no gains to attack; add one "
                         "(docs/spec.md) or use `rolldesign validate`")
     vs, d, veh, lim = spec.verify, spec.design, design.vehicle, spec.limits
+    if "controllers" not in vs.model_fields_set and design.sliding is not None and "sliding" not in vs.controllers:
+        # Not set in the spec and the spec has a sliding-mode design: attack it too (one more NLP per
+        # grid point, about 2 s at the defaults on specs/lmi_bus.yaml). The schema default is unchanged.
+        vs = vs.model_copy(update={"controllers": tuple(vs.controllers) + ("sliding",)})
     speeds = _speeds(spec)
     ratio = float(spec.vehicle.steering_ratio)
     thr = float(spec.controller.activation_threshold_mps2)
@@ -549,30 +669,64 @@ def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | No
             warnings.append(f"design maneuver '{name}' x{frac:g} turns the steering wheel at {r:.0f} deg/s, above "
                             f"limits.max_steering_wheel_rate_degps = {lim.max_steering_wheel_rate_degps:g}: the "
                             "search space does not contain it")
+    if "sliding" in vs.controllers and design.sliding is None:
+        raise SpecError((Problem("`sliding` needs the sliding-mode design: set sliding_mode.enabled: true "
+                                 "(docs/sliding_mode.md)", path="verify.controllers"),))
     keys = [(i, float(v), c) for i in range(len(points)) for v in speeds for c in vs.controllers]
     gains = [_gain_of(design, c, i) for i, _, c in keys]
-    worst = _design_set_worst(plants, inputs, keys, gains, su.exact)
+    worst: list[_DesignWorst | None] = [None] * len(keys)
+    gain_keys = [j for j, k in enumerate(keys) if k[2] != "sliding"]
+    if gain_keys:
+        for j, w in zip(gain_keys, _design_set_worst(plants, inputs, [keys[j] for j in gain_keys],
+                                                     [gains[j] for j in gain_keys], su.exact)):
+            worst[j] = w
+    th_design = np.arange(inputs.road_wheel_rad.shape[1]) * (0.5 * inputs.time_step_s)
+    for j, (i, v, ctrl) in enumerate(keys):
+        if ctrl == "sliding":  # the design set under the exact sliding law (closedloop), the worst of it
+            runs = [_sliding_peak(_sliding_run(design, i, v, _knot_steering(th_design, row), su, su.n_eval))
+                    for row in inputs.road_wheel_rad]
+            r = int(np.argmax([pk for pk, _ in runs]))
+            worst[j] = _DesignWorst(runs[r][0], runs[r][1], r)
 
-    ocps: dict[int, _Ocp] = {}
+    ocps: dict[tuple[int, bool], _Ocp] = {}
+    laws: dict[int, _SlidingLaw] = {}
     found = []
+    sliding_runs: dict[int, object] = {}
     for j, ((i, v, ctrl), gain) in enumerate(zip(keys, gains)):
         pt = points[i]
         where = f"{pt.label}, {v:g} m/s, {ctrl}"
-        if i not in ocps:  # one NLP per grid point, for every speed, controller, start and width
-            ocps[i] = _Ocp(plants, i, mass_kg=veh.m, threshold=thr, umax=umax, braking=d.speed_dynamics == "braking",
-                           horizon_s=su.horizon, intervals=su.n, substeps=vs.substeps, delta_max=su.delta_max,
-                           rate_max=su.rate_max, max_iter=vs.ipopt.max_iter, tol=vs.ipopt.tol)
-        loop = closed_loop(veh, pt.params, v, gain)
+        is_sm = ctrl == "sliding"
+        if is_sm and i not in laws:
+            laws[i] = _SlidingLaw.of(design.sliding, i)
+        if (i, is_sm) not in ocps:  # one NLP per grid point (and law), for every speed, start and width
+            ocps[(i, is_sm)] = _Ocp(plants, i, mass_kg=veh.m, threshold=thr, umax=umax,
+                                    braking=d.speed_dynamics == "braking", horizon_s=su.horizon, intervals=su.n,
+                                    substeps=vs.substeps, delta_max=su.delta_max, rate_max=su.rate_max,
+                                    max_iter=vs.ipopt.max_iter, tol=vs.ipopt.tol,
+                                    sliding=laws[i] if is_sm else None)
+        loop = laws[i].linear_loop(veh, pt.params, v, design.sliding, i) if is_sm else closed_loop(veh, pt.params, v, gain)
         lam_h = float(np.max(np.abs(np.linalg.eigvals(loop[0])))) * su.dt_ocp / vs.substeps
         if lam_h > 1.0:
             warnings.append(f"{where}: the OCP's RK4 substep is coarse (|lambda| h = {lam_h:.2f} > 1); raise "
                             "verify.intervals or verify.substeps")
-        cands = _search(ocps[i], su, _starts(vs.starts, su, worst[j], inputs, loop), v, gain,
-                        smooth_law=gain != 0.0 and thr > 0.0)
-        ins = _steering_rows([c[5] for c in cands], su.t_nodes, su.dt, su.n_eval)
-        peaks, tpks = _exact_peaks(plants, ins, i, v, gain, su.exact)
+        cands = _search(ocps[(i, is_sm)], su, _starts(vs.starts, su, worst[j], inputs, loop), v, gain,
+                        smooth_law=not is_sm and gain != 0.0 and thr > 0.0)
+        if is_sm:  # every candidate under the exact law (closedloop.simulate, sliding_mode_controller)
+            runs = [_sliding_run(design, i, v, _knot_steering(su.t_nodes, c[5]), su, su.n_eval) for c in cands]
+            pk = [_sliding_peak(r) for r in runs]
+            peaks, tpks = np.array([a for a, _ in pk]), np.array([b for _, b in pk])
+            for r in runs:
+                if isinstance(r, str):
+                    warnings.append(f"{where}: the exact sliding-mode loop failed under a candidate ({r}); "
+                                    "its peak counts as infinite")
+                    break
+        else:
+            ins = _steering_rows([c[5] for c in cands], su.t_nodes, su.dt, su.n_eval)
+            peaks, tpks = _exact_peaks(plants, ins, i, v, gain, su.exact)
         peaks = np.where(np.isfinite(peaks), peaks, np.inf)
         best = int(np.argmax(peaks))
+        if is_sm:
+            sliding_runs[j] = runs[best]
         attempts = tuple(Attempt(start=c[0], smoothing_mps2=c[1], status=c[2], iterations=c[3],
                                  smoothed_peak_ltr=float(c[4]), peak_ltr=float(p)) for c, p in zip(cands, peaks))
         if not any(a.status in _CONVERGED for a in attempts):
@@ -584,6 +738,10 @@ def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | No
                             "raise design.duration_s")
         bc = cands[best]
         w = worst[j]
+        if is_sm:
+            l1 = su.delta_max * l1_norm(*loop)
+        else:
+            l1 = float(certified_peak_ltr(veh, pt.params, gain, [v], su.delta_max)[0])
         found.append(dict(
             point=pt, speed_mps=v, controller=ctrl, gain=gain, peak_ltr=float(peaks[best]),
             t_peak_s=float(tpks[best]), breaks_limit=bool(peaks[best] > su.exact.ltr_limit),
@@ -592,21 +750,34 @@ def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | No
                       + ("" if bc[1] is None else f" w={bc[1]:g}")),
             design_peak_ltr=w.peak, design_scenario=Scenario(rows_meta[w.row][0], rows_meta[w.row][1], v),
             design_t_peak_s=w.t_peak, design_max_rate_degps=float(rate_degps[w.row]),
-            l1_bound=float(certified_peak_ltr(veh, pt.params, gain, [v], su.delta_max)[0]),
-            attempts=attempts, t_s=su.t_nodes.copy(), delta_rad=bc[5].copy()))
+            l1_bound=float(l1), attempts=attempts, t_s=su.t_nodes.copy(), delta_rad=bc[5].copy()))
         if progress is not None:
             progress(j + 1, len(keys), where)
 
-    # Exact traces of every worst input, one batched numpy run (the same RK4 as the peaks).
-    t_end = min(duration, max(max(f["t_peak_s"] for f in found), su.horizon) + _TRACE_TAIL_S)
-    ins = _steering_rows([f["delta_rad"] for f in found], su.t_nodes, su.dt, horizon_steps(t_end, su.dt))
-    tr = trace_reference(plants, ins, Batch(plant=np.array([k[0] for k in keys]), steering=np.arange(len(keys)),
-                                            speed_mps=np.array([k[1] for k in keys]), gain=np.array(gains)),
-                         settings=su.exact)
-    cases = tuple(VerifyCase(**f, trace=ExactTrace(t_s=tr.t_s.copy(), delta_rad=tr.delta_rad[j].copy(),
-                                                   ltr=tr.ltr[j].copy(), ay_mps2=tr.ay_mps2[j].copy(),
-                                                   u_n=tr.u_n[j].copy(), speed_mps=tr.speed_mps[j].copy()))
-                  for j, f in enumerate(found))
+    # Exact traces of every worst input: one batched numpy run (the same RK4 as the peaks) for the
+    # gain laws; the sliding law's run of its worst input (closedloop), cut to the same length.
+    finite_t = [f["t_peak_s"] for f in found if math.isfinite(f["t_peak_s"])]
+    t_end = min(duration, max(max(finite_t, default=0.0), su.horizon) + _TRACE_TAIL_S)
+    n_tr = horizon_steps(t_end, su.dt)
+    traces: dict[int, ExactTrace] = {}
+    if gain_keys:
+        ins = _steering_rows([found[j]["delta_rad"] for j in gain_keys], su.t_nodes, su.dt, n_tr)
+        tr = trace_reference(plants, ins, Batch(plant=np.array([keys[j][0] for j in gain_keys]),
+                                                steering=np.arange(len(gain_keys)),
+                                                speed_mps=np.array([keys[j][1] for j in gain_keys]),
+                                                gain=np.array([gains[j] for j in gain_keys])), settings=su.exact)
+        for r, j in enumerate(gain_keys):
+            traces[j] = ExactTrace(t_s=tr.t_s.copy(), delta_rad=tr.delta_rad[r].copy(), ltr=tr.ltr[r].copy(),
+                                   ay_mps2=tr.ay_mps2[r].copy(), u_n=tr.u_n[r].copy(), speed_mps=tr.speed_mps[r].copy())
+    for j, run in sliding_runs.items():
+        if isinstance(run, str):  # the worst input's exact loop failed: an empty trace
+            e = np.zeros(0)
+            traces[j] = ExactTrace(t_s=e, delta_rad=e, ltr=e, ay_mps2=e, u_n=e, speed_mps=e)
+        else:
+            k = min(n_tr + 1, len(run.t))
+            traces[j] = ExactTrace(t_s=run.t[:k].copy(), delta_rad=run.delta[:k].copy(), ltr=run.ltr[:k].copy(),
+                                   ay_mps2=run.a_y[:k].copy(), u_n=run.u[:k].copy(), speed_mps=run.v[:k].copy())
+    cases = tuple(VerifyCase(**f, trace=traces[j]) for j, f in enumerate(found))
     return VerifyResult(
         spec_name=spec.name, source_file=design.source_file, spec_sha256=design.spec_sha256,
         ltr_limit=float(lim.ltr_limit), max_steering_wheel_angle_deg=float(lim.max_steering_wheel_angle_deg),
@@ -688,7 +859,7 @@ def _plot(cases: list[VerifyCase], result: VerifyResult) -> bytes:
 
     fig = Figure(figsize=(8.0, 8.0), dpi=100)
     ax1, ax2, ax3 = fig.subplots(3, 1, sharex=True)
-    colors = {"proportional": "tab:blue", "robust": "tab:green", "none": "tab:red"}
+    colors = {"proportional": "tab:blue", "robust": "tab:green", "none": "tab:red", "sliding": "tab:purple"}
     for c in cases:
         tr = c.trace
         col = colors.get(c.controller, "k")

@@ -192,3 +192,109 @@ def test_casadi_is_imported_only_by_verify():
     code = "import sys, rolldesign.cli, rolldesign.design, rolldesign.verify; print('casadi' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
     assert out.stdout.strip() == "False"
+
+
+# --------------------------------------------------------------------------- the sliding-mode law
+# specs/lmi_bus.yaml (sliding_mode.enabled), one speed, a short coarse OCP (20 ms intervals).
+SLIDING_VERIFY = {"controllers": ["sliding"], "speeds_mps": [40.0], "horizon_s": 2.0, "intervals": 100}
+
+
+@pytest.fixture(scope="module")
+def lmi_sliding():
+    d = design_for("lmi_bus", overrides={"verify": SLIDING_VERIFY})
+    return d, run_verify(d)
+
+
+def _sliding_exact(d, c, duration_s):
+    from rolldesign.closedloop import simulate
+    from rolldesign.slidingmode import sliding_mode_controller
+
+    spec = d.spec
+    return simulate(d.vehicle, c.point.params, speed_mps=c.speed_mps,
+                    steering=lambda t: float(np.interp(t, c.t_s, c.delta_rad)),
+                    controller=sliding_mode_controller(d.sliding, d.sliding.scheduled, c.point.index),
+                    duration_s=duration_s, time_step_s=spec.design.time_step_s,
+                    speed_dynamics=spec.design.speed_dynamics, max_brake_force_n=spec.controller.max_brake_force_n)
+
+
+def test_sliding_at_least_as_bad_as_its_design_set(lmi_sliding):
+    from rolldesign.closedloop import simulate
+    from rolldesign.maneuvers import steering_wheel_deg
+    from rolldesign.slidingmode import sliding_mode_controller
+
+    d, res = lmi_sliding
+    (c,) = res.cases
+    assert c.controller == "sliding" and c.gain == 0.0 and "sliding" in res.settings.controllers
+    assert c.peak_ltr >= c.design_peak_ltr - 2e-3
+    assert c.peak_ltr == max(a.peak_ltr for a in c.attempts)
+    assert any(a.status == "Solve_Succeeded" for a in c.attempts)
+    # The design set's peak is the step of the paper under the exact sliding law (closedloop).
+    spec = d.spec
+    gp = c.point
+    to_road = math.radians(1.0) / spec.vehicle.steering_ratio
+    step = spec.maneuvers["step"]
+    run = simulate(d.vehicle, gp.params, speed_mps=40.0,
+                   steering=lambda t: float(steering_wheel_deg(step, np.array([t]), 40.0)[0]) * to_road,
+                   controller=sliding_mode_controller(d.sliding, d.sliding.scheduled, gp.index),
+                   duration_s=res.evaluation_duration_s, time_step_s=spec.design.time_step_s,
+                   speed_dynamics="constant")
+    assert c.design_peak_ltr == pytest.approx(float(np.max(np.abs(run.ltr))), rel=1e-3)
+    # The law keeps the car far from the limit: it holds for every input found, and the linear
+    # boundary-layer loop's L1 bound is a tight reference (the law barely leaves the layer).
+    assert not c.breaks_limit and not res.breaks_limit
+    assert c.peak_ltr <= c.l1_bound * 1.01
+    assert "sliding" in summary_table(res)
+
+
+def test_sliding_worst_input_is_within_the_limits_and_exact(lmi_sliding):
+    d, res = lmi_sliding
+    (c,) = res.cases
+    dmax, rmax = _limits(res)
+    dt = c.t_s[1] - c.t_s[0]
+    assert c.delta_rad[0] == 0.0 and np.max(np.abs(c.delta_rad)) <= dmax
+    assert np.max(np.abs(np.diff(c.delta_rad))) / dt <= rmax * (1 + 1e-12)
+    # The reported peak is closedloop.simulate with slidingmode.sliding_mode_controller (exact sat).
+    run = _sliding_exact(d, c, res.evaluation_duration_s)
+    assert float(np.max(np.abs(run.ltr))) == pytest.approx(c.peak_ltr, rel=1e-12)
+    assert run.t[np.argmax(np.abs(run.ltr))] == pytest.approx(c.t_peak_s)
+    tr = c.trace
+    n = len(tr.t_s)
+    assert np.array_equal(tr.ltr, run.ltr[:n]) and np.array_equal(tr.u_n, run.u[:n])
+    assert np.allclose(tr.delta_rad, np.interp(tr.t_s, c.t_s, c.delta_rad))
+    # The smoothed OCP model (RK4 at 20 ms, smooth sat) agrees with the exact law at the horizon.
+    best = max((a for a in c.attempts if a.status != "start"), key=lambda a: a.peak_ltr)
+    k = int(round(res.settings.horizon_s / (tr.t_s[1] - tr.t_s[0])))
+    assert abs(run.ltr[k]) == pytest.approx(best.smoothed_peak_ltr, rel=5e-3)
+    doc = json.loads(verify_files(res)["lmi_bus/verify.json"])
+    assert doc["cases"][0]["controller"] == "sliding" and doc["cases"][0]["peak_ltr"] == c.peak_ltr
+
+
+@pytest.mark.parametrize("rule", ["linear_in_inverse_speed", "linear_in_speed"])
+def test_sliding_ocp_tables_follow_surface_at(rule):
+    """The CasADi speed interpolation of the OCP is the firmware's rule (slidingmode.surface_at):
+    linear in 1/v or v between the design speeds, clamped outside."""
+    import casadi as ca
+
+    from rolldesign.slidingmode import surface_at
+    from rolldesign.verify import _SlidingLaw
+
+    d = design_for("lmi_bus", overrides={"sliding_mode": {"speed_interpolation": rule}})
+    law = _SlidingLaw.of(d.sliding, 0)
+    v = ca.SX.sym("v")
+    f = ca.Function("f", [v], list(law.at(ca, v)))
+    for speed in (12.0, 20.0, 21.3, 25.0, 27.7, 33.0, 39.9, 40.0, 55.0):
+        s_row, eq_row, g = (np.array(y, dtype=float).ravel() for y in f(speed))
+        ref = surface_at(d.sliding, d.sliding.scheduled, 0, speed)
+        assert np.allclose(s_row, ref.s_row, rtol=1e-12, atol=0) and np.allclose(eq_row, ref.eq_row, rtol=1e-12)
+        assert g[0] == pytest.approx(ref.switching_gain, rel=1e-12)
+
+
+def test_sliding_is_a_default_only_with_the_sliding_design(tmp_path):
+    d = design_for("lmi_bus", overrides={"verify": {"speeds_mps": [40.0], "horizon_s": 2.0, "intervals": 100,
+                                                    "starts": ["l1"]}})
+    assert d.spec.verify.controllers == ("proportional", "none")  # the schema default is unchanged
+    res = run_verify(d)
+    assert [c.controller for c in res.cases] == ["proportional", "none", "sliding"]
+    with pytest.raises(SpecError, match=r"verify.controllers: `sliding` needs the sliding-mode design"):
+        run_verify(design_for("mmst_table2", overrides={"uncertainty": {"cg_height_m": [0.5]},
+                                                        "verify": {"controllers": ["sliding"]}}))
