@@ -61,8 +61,6 @@ from __future__ import annotations
 import difflib
 import errno
 import functools
-import json
-import math
 import os
 import re
 import secrets
@@ -85,7 +83,8 @@ def _checkpoint(event: str, name: str) -> None:
     """A no-op seam between the steps of a write. The kill tests replace it (in a subprocess) to
     pause and to record how far a run got; production code never changes it.
 
-    Events: ``prepare`` (before the data of file ``name`` is written), ``prepared`` (every unit's
+    Events: ``cleaned`` (what earlier killed runs left in OUT is removed), ``prepare`` (before
+    the data of file ``name`` is written), ``prepared`` (every unit's
     data is written, nothing named yet), ``commit`` (unit ``name`` enters its named window),
     ``swap`` (inside the window, before the exchange), ``committed`` (the window is closed).
     """
@@ -446,6 +445,7 @@ def write_artifacts(files: dict[str, str | bytes], out_dir: Path) -> list[Path]:
         raise SpecError(f"cannot open the output directory {out_dir}: {exc.strerror or exc}") from exc
     try:
         _clean_leftovers(dfd)
+        _checkpoint("cleaned", "")
         for unit in units:
             _prepare(dfd, unit, out_dir)
         _checkpoint("prepared", "")
@@ -503,86 +503,26 @@ class Stale:
     diff: str  # unified diff (on disk -> from spec), truncated; or a note
 
 
-# A number token of C or JSON text: not glued to an identifier or another number (so the digits
-# of MMST_TABLE2_H or of a hex hash are not numbers), with an optional C float suffix.
-_NUM_RE = re.compile(r"(?<![\w.])[-+]?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?[fF]?(?![\w.])")
-
-
-def _is_int_token(tok: str) -> bool:
-    return re.fullmatch(r"[-+]?\d+", tok) is not None
-
-
-def _close_enough(x: float, y: float, rtol: float) -> bool:
-    return x == y or math.isclose(x, y, rel_tol=rtol, abs_tol=0.0)
-
-
-def _json_diff(a, b, rtol: float, path: str = "") -> str | None:
-    """Where JSON values ``a`` (on disk) and ``b`` differ beyond ``rtol``, or None.
-
-    Integers (counts, indices, versions) must be equal; floats may differ by ``rtol``."""
-    if isinstance(a, bool) or isinstance(b, bool) or a is None or b is None:
-        return None if a is b or a == b and type(a) is type(b) else path or "(top)"
-    if isinstance(a, int) and isinstance(b, int):
-        return None if a == b else path
-    if isinstance(a, (int, float)) and isinstance(b, (int, float)):
-        if isinstance(a, int) != isinstance(b, int):
-            return path  # 8 vs 8.0: a type change, not noise
-        return None if _close_enough(a, b, rtol) else f"{path}: {a!r} vs {b!r}"
-    if isinstance(a, dict) and isinstance(b, dict):
-        if a.keys() != b.keys():
-            return f"{path or '(top)'}: keys {sorted(set(a) ^ set(b))}"
-        for k in sorted(a):
-            d = _json_diff(a[k], b[k], rtol, f"{path}.{k}" if path else k)
-            if d:
-                return d
-        return None
-    if isinstance(a, list) and isinstance(b, list):
-        if len(a) != len(b):
-            return f"{path}: {len(a)} vs {len(b)} items"
-        for i, (x, y) in enumerate(zip(a, b)):
-            d = _json_diff(x, y, rtol, f"{path}[{i}]")
-            if d:
-                return d
-        return None
-    return None if a == b else path or "(top)"
-
-
-def _text_diff(a: str, b: str, rtol: float) -> str | None:
-    """Where C text ``a`` and ``b`` differ beyond ``rtol``, or None. Everything but float literals
-    must be identical; integer literals (dimensions, indices) must be equal."""
-    if _NUM_RE.sub("#", a) != _NUM_RE.sub("#", b):
-        return "text other than numbers differs"
-    for m, n in zip(_NUM_RE.finditer(a), _NUM_RE.finditer(b)):
-        x, y = m.group(), n.group()
-        if x == y:
+def read_existing(rels, out_dir: Path) -> dict[str, str | None]:
+    """The text of each artifact ``rel`` under ``out_dir`` as it is on disk, or None where it is
+    missing, not a regular file, behind a symlink, or unreadable (``synth`` then writes it)."""
+    out_dir = Path(out_dir)
+    got: dict[str, str | None] = {}
+    for rel in rels:
+        got[rel] = None
+        parts = rel.split("/")
+        if any((out_dir / "/".join(parts[: i + 1])).is_symlink() for i in range(len(parts))):
             continue
-        line = a.count("\n", 0, m.start()) + 1
-        if _is_int_token(x) or _is_int_token(y):
-            return f"line {line}: integer {x} vs {y}"
-        if x[-1] in "fF" and y[-1] not in "fF" or y[-1] in "fF" and x[-1] not in "fF":
-            return f"line {line}: {x} vs {y} (suffix)"
-        if not _close_enough(float(x.rstrip("fF")), float(y.rstrip("fF")), rtol):
-            return f"line {line}: {x} vs {y}"
-    return None
-
-
-def _difference(rel: str, expected: str, actual: str, rtol: float) -> str | None:
-    """None if ``actual`` (on disk) matches ``expected`` (byte-exact, or within ``rtol``)."""
-    if expected == actual:
-        return None
-    if rtol <= 0:
-        return "differs"
-    if rel.endswith(".json"):
+        p = out_dir / rel
         try:
-            d = _json_diff(json.loads(actual), json.loads(expected), rtol)
-        except ValueError:
-            return "not valid JSON"
-        return None if d is None else f"first difference beyond --rtol {rtol:g} at {d}"
-    d = _text_diff(actual, expected, rtol)
-    return None if d is None else f"first difference beyond --rtol {rtol:g}: {d}"
+            if p.is_file():
+                got[rel] = p.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError):
+            pass
+    return got
 
 
-def check_artifacts(files: dict[str, str], out_dir: Path, *, rtol: float = 0.0, max_diff_lines: int = 40) -> list[Stale]:
+def check_artifacts(files: dict[str, str], out_dir: Path, *, judge=None, max_diff_lines: int = 40) -> list[Stale]:
     """Compare ``files`` with what is on disk under ``out_dir``; read-only.
 
     Parameters
@@ -590,10 +530,10 @@ def check_artifacts(files: dict[str, str], out_dir: Path, *, rtol: float = 0.0, 
     files : dict[str, str]
         ``{relative path: expected text}``, as given to ``write_artifacts``.
     out_dir : Path
-    rtol : float
-        0: byte-exact. Otherwise float literals (JSON floats, C literals with or without the
-        ``f`` suffix) may differ by this relative tolerance; all other text, integers included,
-        must be identical.
+    judge : callable, optional
+        ``judge(rel, on_disk, expected) -> None | str``: None when the two mean the same (the
+        comparison by meaning of ``rolldesign.golden``), else the reason, one or more lines.
+        Default: byte-exact.
     max_diff_lines : int
         The unified diff of a stale file is cut after this many lines.
 
@@ -621,7 +561,9 @@ def check_artifacts(files: dict[str, str], out_dir: Path, *, rtol: float = 0.0, 
         except (OSError, UnicodeDecodeError) as exc:
             stale.append(Stale(rel, "differs", f"(unreadable: {exc})"))
             continue
-        why = _difference(rel, expected, actual, rtol)
+        if actual == expected:
+            continue
+        why = "differs" if judge is None else judge(rel, actual, expected)
         if why is None:
             continue
         diff = list(
@@ -632,6 +574,6 @@ def check_artifacts(files: dict[str, str], out_dir: Path, *, rtol: float = 0.0, 
         )
         if len(diff) > max_diff_lines:
             diff = diff[:max_diff_lines] + [f"... ({len(diff) - max_diff_lines} more diff lines)"]
-        reason = "differs" if why == "differs" else f"differs: {why}"
+        reason = "differs" if why == "differs" else "differs:" + (why if why.startswith("\n") else " " + why)
         stale.append(Stale(rel, reason, "\n".join(diff)))
     return stale

@@ -158,13 +158,18 @@ def _verify_located(d, ls):
         raise
 
 
-def _build(paths: list[Path]) -> dict[str, str]:
+def _build(paths: list[Path]):
+    """``({relative path: text}, {unit N: NoiseModel})`` of every spec."""
     from .emit import emit_all
+    from .emit.noise import noise_model
 
     files: dict[str, str] = {}
+    models = {}
     for ls in _load_all(paths):
-        files.update(emit_all(_design_located(ls)))
-    return files
+        d = _design_located(ls)
+        files.update(emit_all(d))
+        models[d.spec.name] = noise_model(d)
+    return files, models
 
 
 @app.command(context_settings=CONTEXT)
@@ -184,12 +189,21 @@ def synth(
     """
 
     def body():
-        from .artifacts import write_artifacts
+        from .artifacts import read_existing, write_artifacts
+        from .golden import unit_within_noise
 
-        files = _build(_spec_paths(specs))
-        written = write_artifacts(files, out)
+        files, models = _build(_spec_paths(specs))
+        # A unit whose files on disk mean the same (differ only by floating-point noise: another
+        # CPU's BLAS kernels) is left as it is, so regenerating elsewhere makes no git diff.
+        kept = unit_within_noise(files, read_existing(files, out), models.__getitem__)
+        on_disk = read_existing([r for r in files if r.split("/")[0] in kept], out)
+        to_write = {rel: (on_disk[rel] if rel.split("/")[0] in kept else text) for rel, text in files.items()}
+        written = write_artifacts(to_write, out)
         for rel in sorted(files):
-            state = "wrote" if (out / rel).resolve() in {w.resolve() for w in written} else "unchanged"
+            if rel.split("/")[0] in kept and on_disk[rel] != files[rel]:
+                state = "unchanged (same within floating-point noise)"
+            else:
+                state = "wrote" if (out / rel).resolve() in {w.resolve() for w in written} else "unchanged"
             _info(f"{state} {out / rel}")
 
     _run(body)
@@ -199,27 +213,49 @@ def synth(
 def check(
     specs: Optional[List[Path]] = typer.Argument(None, help="Spec files (default: every specs/*.yaml)."),
     out: Path = typer.Option(Path("generated"), "--out", "-o", help="Directory holding the committed artifacts."),
-    rtol: float = typer.Option(0.0, "--rtol", min=0.0, help="Relative tolerance for numbers (0: byte-exact)."),
+    exact: bool = typer.Option(False, "--exact", help="Compare byte for byte (no noise allowance)."),
+    rtol: Optional[float] = typer.Option(None, "--rtol", min=0.0,
+                                         help="Override: every float may differ by this relative tolerance."),
 ) -> None:
-    """Rebuild in memory and compare with the artifacts on disk (for CI).
+    """Rebuild in memory and compare with the artifacts on disk (for CI), by meaning.
 
-    Exit 0 if identical, 1 with a unified diff if stale or missing, 2 on bad input.
+    Same structure (keys, strings, integers, C text, symbols, comments) and every number within
+    its floating-point noise allowance (docs/golden.md): passes on any CPU, fails on any change
+    of meaning. Exit 0 if up to date, 1 naming what moved (and a diff), 2 on bad input.
 
     Examples:
 
       rolldesign check
+
+      rolldesign check --exact
 
       rolldesign check specs/mmst_table2.yaml --rtol 1e-6
     """
 
     def body():
         from .artifacts import check_artifacts
+        from .golden import compare
 
+        if exact and rtol is not None:
+            raise SpecError("--exact and --rtol contradict each other: give one")
         paths = _spec_paths(specs)
-        files = _build(paths)
-        stale = check_artifacts(files, out, rtol=rtol)
+        files, models = _build(paths)
+
+        def judge(rel: str, on_disk: str, expected: str) -> str | None:
+            c = compare(rel, on_disk, expected, models.get(rel.split("/")[0]), rtol=rtol)
+            if c.same:
+                return None
+            lines = [c.structure] if c.structure else []
+            lines += [m.text() for m in c.moved[:20]]
+            if len(c.moved) > 20:
+                lines.append(f"... and {len(c.moved) - 20} more numbers beyond their allowance")
+            lines.append(f"({c.within} numbers differ within their allowance)")
+            return "\n  " + "\n  ".join(lines)
+
+        stale = check_artifacts(files, out, judge=None if exact else judge)
         if not stale:
-            _info(f"ok: {len(files)} artifacts under {out} are up to date")
+            how = "byte for byte" if exact else ("within --rtol" if rtol is not None else "within floating-point noise")
+            _info(f"ok: {len(files)} artifacts under {out} are up to date ({how})")
             return
         for s in stale:
             typer.echo(f"stale: {out / s.rel} ({s.reason})", err=True)

@@ -435,7 +435,7 @@ def _tune(spec, veh: VehicleParams, points: tuple[GridPoint, ...], *, simulate) 
         steps[act] += 1
 
     feasible = ok0 | oktop
-    gains = np.where(feasible, hi, gmax)
+    gains = shipped_gains(np.where(feasible, hi, gmax), spec.output.c_scalar)
     # Re-simulate every point at its gain, full runs: verification and the reported numbers.
     fin = ev(idx_all, gains, stop=False)
     certs = [certified_peak_ltr(veh, points[i].params, float(gains[i]), speeds, delta_max) for i in range(n_pts)]
@@ -479,6 +479,19 @@ def _tune(spec, veh: VehicleParams, points: tuple[GridPoint, ...], *, simulate) 
     return GainSchedule(entries=tuple(entries), criterion=d.criterion,
                         activation_threshold_mps2=float(spec.controller.activation_threshold_mps2),
                         warnings=tuple(warnings))
+
+
+def shipped_gains(gains: np.ndarray, scalar: str) -> np.ndarray:
+    """The gains as the header holds them: with ``float`` tables, each rounded *up* to a float32
+    (more braking, never less), so that the re-simulation after the bisection verifies exactly
+    the value that firmware runs. Dyadic bisection results of a float32-exact ``gain_max`` (the
+    bundled specs) are already float32-exact and do not move."""
+    if scalar != "float":
+        return gains
+    g32 = np.asarray(gains, dtype=np.float32)
+    low = g32.astype(np.float64) < gains
+    g32[low] = np.nextafter(g32[low], np.float32(np.inf))
+    return g32.astype(np.float64)
 
 
 # RK4's stability region reaches |lambda dt| ~ 2.8 on the real and the imaginary axis; beyond

@@ -356,29 +356,49 @@ def _point(
 ) -> SlidingModePoint:
     sm = spec.sliding_mode
     a = model.a
-    p = _normalise(p_solver, b, sm.surface_normalization)
-    s_row = b @ p
+    # Ship what is verified: every constant is rounded to the header's scalar type first, and the
+    # figures below (eigenvalues of P and of the Lyapunov matrix, sliding poles, reaching ratio)
+    # are computed from the rounded values, the ones firmware runs. (The solver's own check in
+    # balanced coordinates, `cert`, stays on the solver's P.)
+    rd = _shipped(spec.output.c_scalar)
+    p = rd(_normalise(p_solver, b, sm.surface_normalization))
+    k = rd(np.asarray(k, dtype=float))
+    s_row = rd(b @ p)
     sb = float(s_row @ b)
-    eq_row = -(s_row @ a) / sb
+    eq_row = rd(-(s_row @ a) / sb)
     budget = float(np.linalg.norm(s_row)) * sm.f_bar + sm.eps0  # units of s per second
-    switching_gain = budget / sb
+    switching_gain = float(rd(np.array([budget / sb]))[0])
     delta_max = math.radians(spec.limits.max_steering_wheel_angle_deg) / spec.vehicle.steering_ratio
     a_cl = a - np.outer(b, k)
     lyap = p @ a_cl + a_cl.T @ p
+    min_eig_p = float(np.linalg.eigvalsh(p)[0])
+    max_eig_lyap = float(np.linalg.eigvalsh((lyap + lyap.T) / 2.0)[-1])
+    if not (min_eig_p > 0.0 and max_eig_lyap < 0.0):
+        raise DesignError("lmi", f"grid point {gp.index} ({gp.label}), v = {float(model.v):g} m/s: P and K rounded "
+                                 f"to {spec.output.c_scalar} no longer certify the loop (lambda_min(P) = "
+                                 f"{min_eig_p:.3g}, lambda_max of the Lyapunov matrix = {max_eig_lyap:.3g}); "
+                                 "raise sliding_mode.lmi_margin or set output.c_scalar: double")
     return SlidingModePoint(
         grid_index=gp.index,
         speed_mps=float(model.v),
-        k=np.asarray(k, dtype=float),
+        k=k,
         p=p,
         s_row=s_row,
         eq_row=eq_row,
-        switching_gain=float(switching_gain),
-        min_eig_p=float(np.linalg.eigvalsh(p)[0]),
-        max_eig_lyap=float(np.linalg.eigvalsh((lyap + lyap.T) / 2.0)[-1]),
+        switching_gain=switching_gain,
+        min_eig_p=min_eig_p,
+        max_eig_lyap=max_eig_lyap,
         sliding_poles=sliding_poles(s_row, a, b),
         reaching_ratio=abs(float(s_row @ model.b_delta)) * delta_max / budget,
         certificate=cert,
     )
+
+
+def _shipped(scalar: str):
+    """Rounding to the header's scalar type: float32 round trip for ``float`` tables."""
+    if scalar == "float":
+        return lambda x: np.asarray(x, dtype=np.float32).astype(np.float64)
+    return lambda x: np.asarray(x, dtype=np.float64)
 
 
 @dataclass(frozen=True)

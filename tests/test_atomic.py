@@ -358,7 +358,9 @@ def test_sigkill_at_random_points_of_a_write_loop(tmp_path):
     out, trace = tmp_path / "out", tmp_path / "trace"
     write_artifacts(pair(0), out)
     rng = random.Random(20240607)
-    version, stats = 0, {"kills": 0, "in_window": 0, "left_a_staging_dir": 0, "versions_advanced": 0}
+    version, stats = 0, {"kills": 0, "in_window": 0, "left_a_staging_dir": 0, "versions_advanced": 0,
+                         "killed_before_cleanup": 0}
+    previous: list[str] = []  # what the previous kill left
     iterations = 40
     for it in range(iterations):
         trace.write_text("")
@@ -383,9 +385,16 @@ def test_sigkill_at_random_points_of_a_write_loop(tmp_path):
             assert len(leftovers) <= 1 and all(n.startswith(".car.new-") for n in leftovers), leftovers
             for n in leftovers:  # garbage: the new pair being linked, or the old one being removed
                 assert set(os.listdir(out / n)) <= {"car.h", "car.json"}
+        elif "cleaned" not in trace.read_text():
+            # Killed before its first write removed what the previous kill left (a run removes
+            # leftovers when it starts writing, not when it starts): those may still be there,
+            # nothing else. (Issue 11: this case was the "leftover after `ready`" failure.)
+            stats["killed_before_cleanup"] += 1
+            assert set(leftovers) <= set(previous), (event, leftovers, previous)
         else:
             assert leftovers == [], (event, leftovers)
         assert sorted(os.listdir(out / "car")) == ["car.h", "car.json"]
+        previous = leftovers
         version = v
     write_artifacts(pair(version + 1), out)
     assert os.listdir(out) == ["car"]

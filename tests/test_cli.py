@@ -46,12 +46,26 @@ def test_golden_check_passes_on_committed_artifacts():
     assert r.exit_code == 0, r.output
 
 
-def test_synth_is_byte_identical_to_committed(tmp_path):
-    r = run("synth", *SPECS, "--out", tmp_path)
+def test_synth_over_the_committed_artifacts_changes_no_byte(tmp_path):
+    # Regenerating on any machine (other BLAS kernels) makes no git diff: files whose content is
+    # the same within floating-point noise are left as they are (issue 11).
+    out = tmp_path / "gen"
+    shutil.copytree(ROOT / "generated", out)
+    r = run("synth", *SPECS, "--out", out)
     assert r.exit_code == 0, r.output
     for f in (ROOT / "generated").rglob("*"):
         if f.is_file():
-            assert (tmp_path / f.relative_to(ROOT / "generated")).read_bytes() == f.read_bytes(), f
+            assert (out / f.relative_to(ROOT / "generated")).read_bytes() == f.read_bytes(), f
+
+
+def test_fresh_synth_means_what_is_committed(tmp_path):
+    r = run("synth", *SPECS, "--out", tmp_path)
+    assert r.exit_code == 0, r.output
+    # the committed files, checked against the spec with the fresh ones' noise model
+    r = run("check", *SPECS, "--out", tmp_path)
+    assert r.exit_code == 0, r.output
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*.*")) == sorted(
+        p.relative_to(ROOT / "generated") for p in (ROOT / "generated").rglob("*.*"))
 
 
 def test_check_fails_with_diff_when_spec_changes(tmp_path):

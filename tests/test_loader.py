@@ -7,7 +7,6 @@ from __future__ import annotations
 import hashlib
 import os
 import pathlib
-import time
 from pathlib import Path
 
 import pytest
@@ -245,9 +244,20 @@ def test_alias_bomb_is_rejected_fast():
     lines = ["a0: &a0 [lol, lol, lol, lol, lol, lol, lol, lol, lol, lol]"]
     for i in range(1, 10):
         lines.append(f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 10) + "]")
-    t0 = time.perf_counter()
-    got = problems_of(load_spec_text, "\n".join(lines) + "\n", "bomb.yaml")
-    assert time.perf_counter() - t0 < 5  # sanity bound only; it takes well under 0.1 s
+    from rolldesign import loader
+
+    visits = [0]
+    walk = loader._Builder._value
+
+    def counted(self, *args):
+        visits[0] += 1
+        return walk(self, *args)
+    loader._Builder._value = counted
+    try:
+        got = problems_of(load_spec_text, "\n".join(lines) + "\n", "bomb.yaml")
+    finally:
+        loader._Builder._value = walk
+    assert visits[0] <= loader.MAX_NODES + 1  # work bound: the walk stops at the cap, never expands
     assert len(got) == 1
     assert got[0].startswith("error: bomb.yaml:")
     assert "the document expands to more than 100000 values (after expanding aliases)" in got[0]

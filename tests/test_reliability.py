@@ -24,6 +24,7 @@ from typer.testing import CliRunner
 
 from rolldesign import checks, estimator, loader
 from rolldesign.artifacts import check_artifacts
+from rolldesign.loader import MAX_NODES
 from rolldesign.cli import app
 from rolldesign.errors import SpecError
 from rolldesign.loader import load_spec_text
@@ -155,25 +156,41 @@ def _measure(fn, *args, memory: bool = True) -> tuple[SpecError, float, int]:
     # inside an otherwise valid spec
     spec_text("mmst_table2") + "bomb:\n" + "".join(f"  {line}\n" for line in ALIAS_BOMB.splitlines()),
 ], ids=["billion-laughs", "wide", "mapping-doubling", "inside-a-spec"])
-def test_alias_bombs_are_cut_fast_with_bounded_memory(bomb):
-    # (memory traced for the classic only: tracemalloc makes each run several seconds)
+def test_alias_bombs_are_cut_fast_with_bounded_memory(bomb, monkeypatch):
+    # Work is bounded by counting the nodes the walk visits, not by the clock (a loaded CI
+    # machine made a 2 s wall-clock bound flaky). (Memory traced for the classic only:
+    # tracemalloc makes each run several seconds.)
+    visits = _count_node_visits(monkeypatch)
     err, elapsed, peak = _measure(load_spec_text, bomb, "bomb.yaml", memory=bomb is ALIAS_BOMB)
     msgs = [p.format() for p in err.problems]
     assert len(msgs) == 1 and "expands to more than 100000 values" in msgs[0], msgs
-    print(f"\nalias bomb: {elapsed * 1e3:.0f} ms" + (f", peak {peak / 2**20:.1f} MiB (tracemalloc)" if peak else ""))
-    # Expanding would need up to ~10^12 nodes; the walk stops at 10^5. Bounds with a wide margin
-    # (measured: 0.2-0.5 s and 10-20 MiB, the visited paths' line map and the node tree).
-    assert elapsed < 2.0
-    assert peak < 64 * 2**20
+    print(f"\nalias bomb: {elapsed * 1e3:.0f} ms, {visits[0]} node visits"
+          + (f", peak {peak / 2**20:.1f} MiB (tracemalloc)" if peak else ""))
+    # Expanding would need up to ~10^12 nodes; the walk stops at 10^5 (per run: twice with memory).
+    runs = 2 if bomb is ALIAS_BOMB else 1
+    assert visits[0] <= runs * (MAX_NODES + 1)
+    assert peak < 64 * 2**20  # measured 10-20 MiB: the visited paths' line map and the node tree
 
 
-def test_a_billion_laughs_through_the_cli_is_quick(tmp_path):
+def _count_node_visits(monkeypatch) -> list[int]:
+    """Count the calls of the loader's node walk (one per value built)."""
+    visits = [0]
+    walk = loader._Builder._value
+
+    def counted(self, *args):
+        visits[0] += 1
+        return walk(self, *args)
+    monkeypatch.setattr(loader._Builder, "_value", counted)
+    return visits
+
+
+def test_a_billion_laughs_through_the_cli_is_quick(tmp_path, monkeypatch):
     p = tmp_path / "bomb.yaml"
     p.write_text(ALIAS_BOMB)
-    t0 = time.perf_counter()
+    visits = _count_node_visits(monkeypatch)
     r = cli("synth", p, "--out", tmp_path / "out")
     assert r.exit_code == 2 and "expands to more than 100000 values" in r.output
-    assert time.perf_counter() - t0 < 5 and not (tmp_path / "out").exists()
+    assert visits[0] <= MAX_NODES + 1 and not (tmp_path / "out").exists()
 
 
 HOSTILE_TAGS = [
@@ -564,6 +581,16 @@ HEADER = "mmst_table2/mmst_table2.h"
 JSON = "mmst_table2/mmst_table2.json"
 
 
+def _rtol(rtol: float):
+    """The judge of `rolldesign check --rtol R` (every float within R of its own magnitude)."""
+    from rolldesign.golden import compare
+
+    def judge(rel, on_disk, expected):
+        c = compare(rel, on_disk, expected, None, rtol=rtol)
+        return None if c.same else (c.structure or c.moved[0].text())
+    return judge
+
+
 @pytest.mark.parametrize("what, edit, stale_at_rtol", [
     # a float literal (f suffix) in its last digits: a platform's rounding
     ("float in last digit", lambda t, x: t.replace(x, x[:-2] + str((int(x[-2]) + 1) % 10) + "f", 1), {1e-6: False}),
@@ -581,10 +608,10 @@ def test_rtol_compares_only_float_literals_of_the_header(tmp_path, emitted, what
     assert (out / HEADER).read_text() != emitted[HEADER], what
     assert [s.rel for s in check_artifacts(emitted, out)] == [HEADER]  # byte-exact by default
     for rtol, stale in stale_at_rtol.items():
-        got = check_artifacts(emitted, out, rtol=rtol)
+        got = check_artifacts(emitted, out, judge=_rtol(rtol))
         assert bool(got) == stale, (what, rtol, got)
         if stale:
-            assert got[0].reason.startswith(f"differs: first difference beyond --rtol {rtol:g}")
+            assert got[0].reason.startswith("differs: ")
 
 
 @pytest.mark.parametrize("what, edit, stale_at_rtol", [
@@ -606,7 +633,7 @@ def test_rtol_compares_only_floats_of_the_json(tmp_path, emitted, what, edit, st
     out = _on_disk(tmp_path, emitted, JSON, change)
     assert [s.rel for s in check_artifacts(emitted, out)] == [JSON]
     for rtol, stale in stale_at_rtol.items():
-        got = check_artifacts(emitted, out, rtol=rtol)
+        got = check_artifacts(emitted, out, judge=_rtol(rtol))
         assert bool(got) == stale, (what, rtol, got)
 
 
@@ -615,12 +642,26 @@ def test_rtol_via_the_cli(tmp_path):
     out = tmp_path / "gen"
     assert cli("synth", spec, "--out", out).exit_code == 0
     h = out / HEADER
-    x = _first_float_literal(h.read_text())
-    h.write_text(h.read_text().replace(x, x[:-2] + str((int(x[-2]) + 1) % 10) + "f", 1))
-    assert cli("check", spec, "--out", out).exit_code == 1
+    import numpy as np
+
+    from rolldesign.emit.cformat import c_float
+
+    x = _first_float_literal(h.read_text())  # a ZOH literal: the next float32 is noise, two ulps are not
+    one_ulp = c_float(float(np.nextafter(np.float32(x[:-1]), np.float32(2))), "float")
+    two_ulps = c_float(float(np.nextafter(np.nextafter(np.float32(x[:-1]), np.float32(2)), np.float32(2))), "float")
+    text = h.read_text()
+    h.write_text(text.replace(x, two_ulps, 1))
+    r = cli("check", spec, "--out", out)
+    assert r.exit_code == 1 and "mmst_table2_bank_ad" in r.output and "(closed_form)" in r.output
+    h.write_text(text.replace(x, one_ulp, 1))
+    assert cli("check", spec, "--out", out).exit_code == 0
+    assert cli("check", spec, "--out", out, "--exact").exit_code == 1
     assert cli("check", spec, "--out", out, "--rtol", "1e-5").exit_code == 0
+    assert cli("check", spec, "--out", out, "--rtol", "1e-12").exit_code == 1
     r = cli("check", spec, "--out", out, "--rtol", "-1")
     assert r.exit_code == 2  # typer's own usage error for a negative tolerance
+    r = cli("check", spec, "--out", out, "--rtol", "1e-5", "--exact")
+    assert r.exit_code == 2 and "contradict" in r.output
 
 
 def test_input_errors_found_by_a_design_stage_name_the_file_and_line(tmp_path):

@@ -4,7 +4,6 @@ at once."""
 
 from __future__ import annotations
 
-import time
 
 import pytest
 
@@ -259,9 +258,16 @@ def test_many_unstable_points_are_summarised():
 
 def test_huge_range_rejected_fast_without_expanding():
     text = edit("[36000]", "{from: 36000, to: 1000000036000, step: 1}")
-    t0 = time.perf_counter()
-    got = errors(text)
-    assert time.perf_counter() - t0 < 5  # sanity bound: nothing is expanded (it takes ~ms)
+    import tracemalloc
+
+    tracemalloc.start()
+    try:
+        got = errors(text)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    # Memory, not time, bounds the work: 10^12 values expanded would need terabytes.
+    assert peak < 32 * 2**20
     assert got == ["error: specs/x.yaml:15: uncertainty.roll_stiffness_nm_per_rad: has 1000000000001 values, "
                    "more than the cap of 1000 per axis; use a coarser grid"]
 

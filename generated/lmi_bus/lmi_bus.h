@@ -138,23 +138,23 @@ static const lmi_bus_real_t lmi_bus_sm_inverse_speed[LMI_BUS_SM_N_SPEEDS] = { 0.
 static const lmi_bus_real_t lmi_bus_sm_s_row[LMI_BUS_N_MODELS][LMI_BUS_SM_N_SPEEDS][4] = {
     { /* [0] h=0.36 k=35086 c=3950 */
         { 0.130722f, 0.0045498833f, 0.054546405f, 0.98990697f },
-        { 0.10572154f, 0.004309147f, 0.049616158f, 0.99314785f },
-        { 0.08347054f, 0.004292543f, 0.050782464f, 0.9952062f },
-        { 0.0640227f, 0.0043025007f, 0.05220514f, 0.99657273f },
-        { 0.047403637f, 0.00431426f, 0.053373538f, 0.9974395f }
+        { 0.10572154f, 0.004309147f, 0.04961616f, 0.9931478f },
+        { 0.08347053f, 0.004292543f, 0.050782464f, 0.99520624f },
+        { 0.0640227f, 0.0043025007f, 0.05220514f, 0.9965727f },
+        { 0.047403637f, 0.00431426f, 0.053373534f, 0.9974395f }
     }
 };
 static const lmi_bus_real_t lmi_bus_sm_eq_row[LMI_BUS_N_MODELS][LMI_BUS_SM_N_SPEEDS][4] = {
     { /* [0] h=0.36 k=35086 c=3950 */
-        { 4561468.5f, -56534.277f, -101012.53f, 1346857.1f },
-        { 4222656.0f, -36758.965f, -126302.695f, 1278118.6f },
-        { 4203716.5f, -31597.14f, -125296.414f, 1299259.6f },
-        { 4222662.5f, -29609.203f, -121900.734f, 1323275.9f },
-        { 4246887.5f, -28776.074f, -118787.945f, 1343047.6f }
+        { 4561468.5f, -56534.277f, -101012.55f, 1346857.1f },
+        { 4222656.0f, -36758.965f, -126302.68f, 1278118.8f },
+        { 4203716.5f, -31597.145f, -125296.42f, 1299259.6f },
+        { 4222662.5f, -29609.203f, -121900.71f, 1323275.9f },
+        { 4246887.5f, -28776.072f, -118787.96f, 1343047.6f }
     }
 };
 static const lmi_bus_real_t lmi_bus_sm_switching_gain[LMI_BUS_N_MODELS][LMI_BUS_SM_N_SPEEDS] = {
-    { 83606.54f, 88277.33f, 88618.8f, 88413.7f, 88172.7f } /* [0] h=0.36 k=35086 c=3950 */
+    { 83606.54f, 88277.33f, 88618.8f, 88413.695f, 88172.71f } /* [0] h=0.36 k=35086 c=3950 */
 };
 /* K of A - B K (certifies P; not used by the law). */
 static const lmi_bus_real_t lmi_bus_sm_k[LMI_BUS_N_MODELS][LMI_BUS_SM_N_SPEEDS][4] = {
@@ -169,15 +169,15 @@ static const lmi_bus_real_t lmi_bus_sm_k[LMI_BUS_N_MODELS][LMI_BUS_SM_N_SPEEDS][
 
 /* Robust design: one common P for every model and speed, hence one S and one G; the equivalent
  * control row still depends on the model and speed (9). */
-static const lmi_bus_real_t lmi_bus_sm_robust_s_row[4] = { -0.053933226f, 0.008479193f, 0.021524625f, 0.99827653f };
+static const lmi_bus_real_t lmi_bus_sm_robust_s_row[4] = { -0.053933226f, 0.008479193f, 0.021524627f, 0.9982765f };
 #define LMI_BUS_SM_ROBUST_SWITCHING_GAIN 44862.76f
 static const lmi_bus_real_t lmi_bus_sm_robust_eq_row[LMI_BUS_N_MODELS][LMI_BUS_SM_N_SPEEDS][4] = {
     { /* [0] h=0.36 k=35086 c=3950 */
-        { 624126.0f, -6556.7524f, -115390.32f, 261067.19f },
-        { 648585.2f, -7327.968f, -115070.14f, 263533.34f },
-        { 664891.3f, -7711.6934f, -114856.69f, 265177.44f },
-        { 676538.5f, -7921.9053f, -114704.22f, 266351.78f },
-        { 685273.94f, -8044.631f, -114589.875f, 267232.56f }
+        { 624126.06f, -6556.753f, -115390.31f, 261067.2f },
+        { 648585.2f, -7327.9683f, -115070.13f, 263533.34f },
+        { 664891.3f, -7711.694f, -114856.68f, 265177.44f },
+        { 676538.56f, -7921.9053f, -114704.21f, 266351.8f },
+        { 685273.94f, -8044.631f, -114589.86f, 267232.56f }
     }
 };
 

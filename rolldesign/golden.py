@@ -1,0 +1,322 @@
+"""Golden-file comparison by meaning (``rolldesign check`` and ``synth``, after the emitters; pure):
+two versions of an artifact are the same when their structure is identical and every number is
+within its noise allowance (``rolldesign.emit.noise``).
+
+Structure is everything but numbers: keys, strings, integers, booleans, list lengths, C text,
+symbols, comments. A JSON float is compared with the allowance of its path; a C literal with the
+allowance of the symbol it belongs to (``#define NAME value`` or ``static const T NAME[..] = {..}``)
+plus one ulp of its declared type (a noisy value near a rounding boundary rounds either way).
+Numbers inside comments and JSON strings are printed rounded: they may differ by one unit of
+their last printed digit. Scales: an allowance is relative to the largest magnitude of the array
+holding the number (the innermost JSON list of numbers, the innermost C brace group).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from .emit.noise import Allowance, NoiseModel
+
+# A number token of C or JSON text: not glued to an identifier or another number (so the digits
+# of MMST_TABLE2_H or of a hex hash are not numbers), with an optional C float suffix.
+NUM_RE = re.compile(r"(?<![\w.])[-+]?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?[fF]?(?![\w.])")
+_COMMENT_RE = re.compile(r"/\*.*?\*/", re.DOTALL)
+_DEFINE_RE = re.compile(r"#define\s+(\w+)")
+_TABLE_RE = re.compile(r"static\s+const\s+[\w\s]+?\b(\w+)\s*\[")
+
+
+@dataclass(frozen=True)
+class Moved:
+    """A number that moved beyond its allowance."""
+
+    where: str  # JSON path (with indices) or "line N: symbol"
+    old: str  # on disk
+    new: str  # from the spec
+    delta: float
+    allowed: float
+    kind: str  # the allowance class, or "rtol" / "printed"
+
+    def text(self) -> str:
+        ratio = "inf" if self.allowed == 0 else f"{self.delta / self.allowed:.3g}"
+        return (f"{self.where}: {self.old} -> {self.new}, moved {self.delta:.3g} = {ratio} x its allowance "
+                f"{self.allowed:.3g} ({self.kind})")
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """``structure``: the first structural difference (None if the structure is the same);
+    ``moved``: numbers beyond their allowance; ``within``: numbers that differ within it."""
+
+    structure: str | None
+    moved: tuple[Moved, ...]
+    within: int
+
+    @property
+    def same(self) -> bool:
+        return self.structure is None and not self.moved
+
+
+class _Acc:
+    def __init__(self):
+        self.structure: str | None = None
+        self.moved: list[Moved] = []
+        self.within = 0
+
+    def struct(self, what: str) -> None:
+        if self.structure is None:
+            self.structure = what
+
+    def number(self, where: str, old: str, new: str, a: float, b: float, allowed: float, kind: str) -> None:
+        delta = abs(a - b)
+        if delta <= allowed:
+            self.within += 1
+        else:
+            self.moved.append(Moved(where, old, new, delta, allowed, kind))
+
+    def result(self) -> Comparison:
+        return Comparison(self.structure, tuple(self.moved), self.within)
+
+
+def _limit(allowance: Allowance | None, rtol: float | None, x: float, y: float, scale: float) -> tuple[float, str]:
+    """(allowed |x - y|, class name): the override ``rtol`` relative to the values themselves, or
+    the allowance of the quantity (unclassified numbers are exact)."""
+    if rtol is not None:
+        return rtol * max(abs(x), abs(y)), "rtol"
+    if allowance is None:
+        return 0.0, "unclassified"
+    return allowance.limit(scale), allowance.kind
+
+
+def _printed_step(tok: str) -> float:
+    """One unit of the last printed digit of a decimal token ('0.9993' -> 1e-4, '1.5e-3' -> 1e-4)."""
+    mant, _, exp = tok.rstrip("fF").lower().partition("e")
+    digits = len(mant.partition(".")[2])
+    return 10.0 ** (int(exp or 0) - digits)
+
+
+def _printed_numbers(acc: _Acc, where: str, a: str, b: str) -> None:
+    """Text with numbers printed rounded (comments, messages): identical but for the numbers,
+    integers equal, decimals within one unit of their last digit."""
+    if NUM_RE.sub("#", a) != NUM_RE.sub("#", b):
+        acc.struct(f"{where}: text differs: {a[:120]!r} vs {b[:120]!r}")
+        return
+    for m, n in zip(NUM_RE.finditer(a), NUM_RE.finditer(b)):
+        x, y = m.group(), n.group()
+        if x == y:
+            continue
+        if _is_int(x) or _is_int(y):
+            acc.struct(f"{where}: {x} vs {y} (an integer)")
+            continue
+        step = max(_printed_step(x), _printed_step(y))
+        acc.number(where, x, y, float(x.rstrip("fF")), float(y.rstrip("fF")), step * (1 + 1e-9), "printed")
+
+
+def _is_int(tok: str) -> bool:
+    return re.fullmatch(r"[-+]?\d+", tok) is not None
+
+
+# --------------------------------------------------------------------------- JSON
+def _is_num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _numeric_array(v) -> list[float] | None:
+    """The flattened floats of a list of numbers or of lists of numbers, else None."""
+    if not isinstance(v, list) or not v:
+        return None
+    if all(_is_num(x) for x in v):
+        return [float(x) for x in v]
+    if all(isinstance(x, list) and x and all(_is_num(y) for y in x) for x in v):
+        return [float(y) for x in v for y in x]
+    return None
+
+
+def _json(acc: _Acc, a, b, path: str, cls: str, model: NoiseModel | None, rtol: float | None, scale: float | None):
+    if isinstance(a, bool) or isinstance(b, bool) or a is None or b is None:
+        if not (type(a) is type(b) and a == b):
+            acc.struct(f"{path or '(top)'}: {json.dumps(a)} vs {json.dumps(b)}")
+        return
+    if _is_num(a) and _is_num(b):
+        if isinstance(a, int) != isinstance(b, int):
+            acc.struct(f"{path}: {a!r} vs {b!r} (an integer and a float)")
+        elif isinstance(a, int):
+            if a != b:
+                acc.struct(f"{path}: {a} vs {b} (an integer)")
+        elif a != b:
+            s = scale if scale is not None else max(abs(a), abs(b))
+            allowed, kind = _limit(None if model is None else model.for_json(cls), rtol, a, b, s)
+            acc.number(path, repr(a), repr(b), a, b, allowed, kind)
+        return
+    if isinstance(a, str) and isinstance(b, str):
+        if a != b:
+            _printed_numbers(acc, path, a, b)
+        return
+    if isinstance(a, dict) and isinstance(b, dict):
+        if a.keys() != b.keys():
+            acc.struct(f"{path or '(top)'}: keys {sorted(set(a) ^ set(b))} only on one side")
+            return
+        for k in sorted(a):
+            sub = f"{path}.{k}" if path else k
+            _json(acc, a[k], b[k], sub, f"{cls}.{k}" if cls else k, model, rtol, None)
+        return
+    if isinstance(a, list) and isinstance(b, list):
+        if len(a) != len(b):
+            acc.struct(f"{path}: {len(a)} vs {len(b)} items")
+            return
+        if scale is None:
+            fa, fb = _numeric_array(a), _numeric_array(b)
+            if fa is not None and fb is not None:
+                scale = max(max(abs(x) for x in fa), max(abs(x) for x in fb))
+        for i, (x, y) in enumerate(zip(a, b)):
+            _json(acc, x, y, f"{path}[{i}]", f"{cls}[]", model, rtol, scale)
+        return
+    acc.struct(f"{path or '(top)'}: {type(a).__name__} vs {type(b).__name__}")
+
+
+# --------------------------------------------------------------------------- C header
+def _ulp(tok: str, x: float) -> float:
+    """One ulp of the literal's declared type at |x| (float with an f suffix, else double)."""
+    if tok[-1] in "fF":
+        return float(np.spacing(np.float32(abs(x))))
+    return float(np.spacing(abs(x)))
+
+
+def _literal_value(tok: str) -> float | None:
+    """The value a C compiler gives the literal (float32 for an f suffix), None for an integer."""
+    if _is_int(tok):
+        return None
+    if tok[-1] in "fF":
+        return float(np.float32(tok[:-1]))
+    return float(tok)
+
+
+@dataclass
+class _Lit:
+    tok: str
+    value: float | None  # None for an integer literal
+    line: int
+    symbol: str
+    group: int  # innermost brace group (scale), or -1
+
+
+def _code_literals(code: str) -> list[_Lit]:
+    """The number literals of C code (comments blanked), with their symbol and brace group."""
+    out: list[_Lit] = []
+    symbol, groups, next_group = "", [], 0
+    for lineno, line in enumerate(code.split("\n"), start=1):
+        m = _DEFINE_RE.search(line)
+        if m:
+            symbol = m.group(1)
+        else:
+            t = _TABLE_RE.search(line)
+            if t:
+                symbol = t.group(1)
+        tokens = [(mm.start(), "num", mm.group()) for mm in NUM_RE.finditer(line)]
+        tokens += [(i, ch, ch) for i, ch in enumerate(line) if ch in "{}"]
+        for _, kind, tok in sorted(tokens):
+            if kind == "{":
+                groups.append(next_group)
+                next_group += 1
+            elif kind == "}":
+                if groups:
+                    groups.pop()
+            else:
+                out.append(_Lit(tok, _literal_value(tok), lineno, symbol, groups[-1] if groups else -1))
+    return out
+
+
+def _strip_prefix(symbol: str, prefix: str) -> str:
+    s = symbol.lower()
+    p = prefix.lower() + "_"
+    return s[len(p):] if s.startswith(p) else s
+
+
+def _header(acc: _Acc, a: str, b: str, model: NoiseModel | None, rtol: float | None, prefix: str) -> None:
+    ca, cb = _COMMENT_RE.findall(a), _COMMENT_RE.findall(b)
+    code_a = _COMMENT_RE.sub(lambda m: "/**/" + "\n" * m.group().count("\n"), a)
+    code_b = _COMMENT_RE.sub(lambda m: "/**/" + "\n" * m.group().count("\n"), b)
+    if len(ca) != len(cb) or NUM_RE.sub("#", code_a) != NUM_RE.sub("#", code_b):
+        acc.struct("C text other than numbers differs")
+        return
+    for i, (x, y) in enumerate(zip(ca, cb)):
+        if x != y:
+            line = a.count("\n", 0, a.find(x)) + 1
+            _printed_numbers(acc, f"line {line}: comment", x, y)
+    la, lb = _code_literals(code_a), _code_literals(code_b)
+    scales: dict[int, float] = {}
+    for x, y in zip(la, lb):
+        if x.value is not None and y.value is not None and x.group >= 0:
+            scales[x.group] = max(scales.get(x.group, 0.0), abs(x.value), abs(y.value))
+    for x, y in zip(la, lb):
+        if x.tok == y.tok:
+            continue
+        where = f"line {x.line}: {x.symbol or '(no symbol)'}"
+        if x.value is None or y.value is None:
+            acc.struct(f"{where}: {x.tok} vs {y.tok} (an integer)")
+            continue
+        if (x.tok[-1] in "fF") != (y.tok[-1] in "fF"):
+            acc.struct(f"{where}: {x.tok} vs {y.tok} (the literal's type)")
+            continue
+        scale = scales.get(x.group, max(abs(x.value), abs(y.value)))
+        allowance = None if model is None else model.for_symbol(_strip_prefix(x.symbol, prefix))
+        allowed, kind = _limit(allowance, rtol, x.value, y.value, scale)
+        if rtol is None and allowed > 0:  # (an exact quantity rounds the same way everywhere)
+            allowed += _ulp(x.tok, max(abs(x.value), abs(y.value)))
+        acc.number(where, x.tok, y.tok, x.value, y.value, allowed, kind)
+
+
+# --------------------------------------------------------------------------- entry point
+def compare(rel: str, actual: str, expected: str, model: NoiseModel | None, *, rtol: float | None = None) -> Comparison:
+    """Compare an artifact on disk (``actual``) with the one the spec gives (``expected``).
+
+    Parameters
+    ----------
+    rel : str
+        ``N/N.h`` or ``N/N.json`` (the suffix picks the parser; N is the C prefix).
+    model : NoiseModel or None
+        The allowances (``emit.noise.noise_model`` of the fresh design); None with ``rtol``.
+    rtol : float, optional
+        Override: every float may differ by this fraction of its own magnitude (the old
+        ``--rtol``), whatever its class.
+    """
+    acc = _Acc()
+    if actual == expected:
+        return acc.result()
+    if rel.endswith(".json"):
+        try:
+            ja, jb = json.loads(actual), json.loads(expected)
+        except ValueError as exc:
+            acc.struct(f"not valid JSON ({exc})")
+            return acc.result()
+        _json(acc, ja, jb, "", "", model, rtol, None)
+    elif rel.endswith((".h", ".c")):
+        _header(acc, actual, expected, model, rtol, rel.split("/")[0])
+    else:
+        acc.struct("differs (a file compared byte for byte)")
+    return acc.result()
+
+
+def unit_within_noise(files: dict[str, str], on_disk: dict[str, str | None], model_of) -> list[str]:
+    """The units (``N`` of ``N/...``) whose every file is on disk and the same within noise.
+
+    ``model_of(unit)`` gives the unit's NoiseModel. A unit is kept or rewritten whole, so the
+    header and the JSON on disk always come from one run.
+    """
+    units: dict[str, list[str]] = {}
+    for rel in files:
+        units.setdefault(rel.split("/")[0], []).append(rel)
+    keep = []
+    for unit, rels in sorted(units.items()):
+        olds = [on_disk.get(r) for r in rels]
+        if any(o is None for o in olds) or all(o == files[r] for o, r in zip(olds, rels)):
+            continue  # missing (a real change) or byte-identical (nothing to keep)
+        if all(compare(r, o, files[r], model_of(unit)).same for o, r in zip(olds, rels)):
+            keep.append(unit)
+    return keep
+
+
+__all__ = ["Comparison", "Moved", "compare", "unit_within_noise", "NUM_RE"]
