@@ -527,11 +527,13 @@ def test_stale_check_shows_a_short_diff_and_a_command_that_fixes_it(tmp_path, mo
     r = cli("check", spec, "--out", out)
     assert r.exit_code == 1
     lines = r.output.splitlines()
-    assert f"stale: {out}/mmst_table2/mmst_table2.h (differs)" in lines
-    assert f"stale: {out}/mmst_table2/mmst_table2.json (differs)" in lines
+    # each stale file: the reason (what moved, by meaning), then its diff
+    assert f"stale: {out}/mmst_table2/mmst_table2.h (differs:" in lines
+    assert f"stale: {out}/mmst_table2/mmst_table2.json (differs:" in lines
+    assert any(l.strip().startswith("vehicle.track_width_m: 1.5 -> 1.52") for l in lines)
     assert any(l.startswith("@@") for l in lines)
     assert any(l.startswith("+") and "1.52" in l for l in lines)  # the JSON's vehicle.track_width_m
-    assert len(lines) <= 2 * (40 + 2) + 1  # each diff cut at 40 lines
+    assert len(lines) <= 2 * (40 + 2 + 23) + 1  # each diff cut at 40 lines, at most 22 reason lines
     assert lines[-1].startswith("2 of 2 artifacts stale; regenerate with: ")
     cmd = shlex.split(lines[-1].split("regenerate with: ", 1)[1])
     assert cmd == ["rolldesign", "synth", str(spec), "--out", str(out)]

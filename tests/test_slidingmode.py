@@ -154,17 +154,22 @@ def test_scheduled_constants_are_consistent_and_certified():
     for si, pt in enumerate(d.scheduled.points):
         assert pt is d.scheduled.point(0, si) and pt.speed_mps == d.speeds_mps[si]
         st = single_track(veh, gp.params, pt.speed_mps)
-        np.testing.assert_allclose(pt.s_row, d.b @ pt.p, rtol=1e-12)
-        assert np.linalg.norm(pt.s_row) == pytest.approx(1.0)  # unit_surface
+        # Every constant is the float32 value the header holds (what is verified is what ships),
+        # computed from the float32 P: each within one float32 rounding of its formula.
+        for v in (pt.p, pt.k, pt.s_row, pt.eq_row, np.array([pt.switching_gain])):
+            np.testing.assert_array_equal(v, np.asarray(v, dtype=np.float32).astype(float))
+        np.testing.assert_allclose(pt.s_row, d.b @ pt.p, rtol=2 ** -23)
+        assert np.linalg.norm(pt.s_row) == pytest.approx(1.0, rel=1e-6)  # unit_surface
         sb = pt.s_row @ d.b
-        np.testing.assert_allclose(pt.eq_row, -(pt.s_row @ st.a) / sb, rtol=1e-12)
+        np.testing.assert_allclose(pt.eq_row, -(pt.s_row @ st.a) / sb, rtol=2 ** -23)
         assert pt.switching_gain == pytest.approx((0.1 + 0.2) / sb)
-        # u_eq holds the surface: S (A x + B u_eq) = 0 for any x (9).
+        # u_eq holds the surface: S (A x + B u_eq) = 0 for any x (9), to float32 rounding.
         x = rng.normal(size=4)
-        assert abs(pt.s_row @ (st.a @ x + d.b * (pt.eq_row @ x))) < 1e-9 * np.linalg.norm(st.a @ x)
+        assert abs(pt.s_row @ (st.a @ x + d.b * (pt.eq_row @ x))) < 1e-6 * np.linalg.norm(st.a @ x)
         # The placed K, (14) with margins, in physical coordinates and in the solver's.
+        # (K is the float32 K of the header: the poles move by its rounding, ~1e-8 relative)
         np.testing.assert_allclose(np.sort(np.linalg.eigvals(st.a - np.outer(d.b, pt.k)).real), [-600, -600, -16, -16],
-                                   rtol=1e-8)
+                                   rtol=1e-6)
         assert pt.min_eig_p > 0 and pt.max_eig_lyap < 0
         c = pt.certificate
         assert c.min_eig_p >= 0.5 and c.max_eig_lyap <= -0.5 * d.lmi_margin
