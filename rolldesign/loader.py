@@ -5,7 +5,10 @@ key-path -> line map -> the pydantic schema of ``rolldesign.spec`` -> the physic
 Every input problem becomes a ``rolldesign.errors.Problem`` carrying the file, the line and the
 dotted key path, and all problems of a stage are raised together in one ``SpecError``. The stages
 are: the file itself (missing, too large, not UTF-8 text), YAML (syntax, duplicate keys, tags,
-alias expansion), the schema (types, ranges, unknown and missing keys) and physical sense. A
+alias expansion), the recorded steering files that ``recorded`` maneuvers name (read here,
+parsed by ``rolldesign.recorded``; their samples are put into the values the schema validates, so
+the ``Spec`` carries them and no later stage reads a file), the schema (types, ranges, unknown and
+missing keys) and physical sense (with the recorded samples against the steering limits). A
 later stage runs only when the earlier ones found nothing, because its messages would be noise
 about values that are already known to be wrong.
 
@@ -19,7 +22,9 @@ import dataclasses
 import difflib
 import hashlib
 import os
+import posixpath
 import re
+import stat
 import types
 import typing
 from collections.abc import Mapping
@@ -30,9 +35,9 @@ from pathlib import Path
 import yaml
 from pydantic import BaseModel, ValidationError
 
-from . import checks
+from . import checks, recorded
 from .errors import Problem, SpecError
-from .spec import Spec
+from .spec import LOADER_FILLED, Recorded, Spec
 
 # A spec is a few kB; the cap bounds what we read from a wrong path (a log file, /dev/zero).
 MAX_FILE_BYTES = 1 << 20
@@ -174,10 +179,15 @@ def _load_bytes(data: bytes, source: str) -> LoadedSpec:
     text = _decode(data, source)
     root = _compose(text, source)
     values, lines = _Builder(source).build(root)
-    spec = _validate(values, lines, source)
-    problems = [dataclasses.replace(p, file=source) for p in checks.physical_checks(spec, lines)]
+    records = _read_recorded(values, lines, source)
+    spec = _validate(_with_records(values, records), lines, source)
+    problems = _sorted([dataclasses.replace(p, file=source) for p in checks.physical_checks(spec, lines)])
+    for r in records:  # after the spec's own problems: these are located in the data files
+        problems += recorded.limit_problems(r.data, max_angle_deg=spec.limits.max_steering_wheel_angle_deg,
+                                            max_rate_degps=spec.limits.max_steering_wheel_rate_degps,
+                                            file=r.file, key_path=r.key_path)
     if problems:
-        raise SpecError(_sorted(problems))
+        raise SpecError(problems)
     return LoadedSpec(spec=spec, source_name=source, sha256=sha256, lines=types.MappingProxyType(lines))
 
 
@@ -389,13 +399,155 @@ class _Builder:
                       f"strings, numbers, booleans and null; tags are never executed)", path, node)
 
 
+# --------------------------------------------------------------------------- recorded steering files
+def _filled_keys(model: type[BaseModel]) -> tuple[str, ...]:
+    return tuple(name for name, f in model.model_fields.items() if (f.json_schema_extra or {}).get(LOADER_FILLED))
+
+
+_RECORDED_FILLED = _filled_keys(Recorded)
+
+
+@dataclass(frozen=True)
+class _Record:
+    """One recorded maneuver's samples, and where they came from (for messages)."""
+
+    name: str  # the maneuver's key in `maneuvers`
+    key_path: str  # maneuvers.<name>.file
+    file: str  # the data file's path as shown: the spec's directory joined with `file`
+    data: recorded.RecordedData
+
+
+def _read_recorded(values: dict, lines: Mapping[str, int], source: str) -> list[_Record]:
+    """Read and parse the file of every ``recorded`` maneuver; every problem of every file at once.
+
+    A maneuver whose ``file`` is missing or not a string is skipped: the schema reports it.
+    """
+    maneuvers = values.get("maneuvers")
+    if not isinstance(maneuvers, dict):
+        return []
+    out: list[_Record] = []
+    problems: list[Problem] = []
+    for name, m in maneuvers.items():
+        if not isinstance(m, dict) or m.get("type") != "recorded":
+            continue
+        base = _join("maneuvers", name)
+        for key in _RECORDED_FILLED:
+            if key in m:
+                path = _join(base, key)
+                problems.append(Problem(f"{key!r} is not written in a spec: rolldesign fills it in (the samples "
+                                        f"from `file`, the full scale from limits.max_steering_wheel_angle_deg); "
+                                        f"remove {key!r}", path=path, file=source, line=lines.get(path)))
+        rel = m.get("file")
+        if isinstance(rel, str) and rel:
+            got = _read_one(name, rel, _join(base, "file"), lines, source)
+            if isinstance(got, _Record):
+                out.append(got)
+            else:
+                problems.extend(got)
+    if problems:
+        raise SpecError(problems)
+    return out
+
+
+def _read_one(name: str, rel: str, key_path: str, lines: Mapping[str, int], source: str) -> _Record | list[Problem]:
+    """The record of maneuver ``name``, whose ``file`` (at ``key_path``) is ``rel``; or its problems.
+    Problems with the reference are located in the spec, problems inside the file in the file."""
+
+    def bad(message: str) -> list[Problem]:
+        return [Problem(message, path=key_path, file=source, line=lines.get(key_path))]
+
+    if posixpath.isabs(rel) or re.match(r"[A-Za-z]:", rel) or rel.startswith("\\"):
+        return bad(f"must be a path relative to the spec's directory (a spec and its recorded files move "
+                   f"together), got {rel!r}")
+    if "\\" in rel:
+        return bad(f"separate directories with '/' (the spec must read the same on every system), got {rel!r}")
+    if "\x00" in rel:
+        return bad("the path contains a NUL character")
+    kind = posixpath.splitext(rel)[1].lower()
+    if kind not in (".csv", ".json"):
+        return bad(f"must name a .csv or .json file (the extension chooses the format), got {rel!r}")
+    spec_dir = os.path.dirname(source)
+    shown = os.path.join(spec_dir, rel) if spec_dir else rel
+    data = _read_data_file(shown)
+    if isinstance(data, str):
+        if data == "no such file":
+            where = f"the spec's directory {spec_dir!r}" if spec_dir else "the spec's directory, here '.'"
+            data += f" (the path is relative to {where})"
+        return bad(f"{shown}: {data}")
+    got = recorded.parse_recorded(data, kind=kind[1:], file=shown, key_path=key_path)
+    return got if isinstance(got, list) else _Record(name=name, key_path=key_path, file=shown, data=got)
+
+
+def _read_data_file(path: str) -> bytes | str:
+    """The bytes of a recorded steering file (at most ``recorded.MAX_BYTES + 1``), or why not.
+
+    Opened non-blocking and checked with fstat before anything is read: a FIFO with no writer, a
+    terminal or a device named by mistake is refused at once instead of blocking the run or
+    streaming without end (/dev/zero).
+    """
+    flags = os.O_RDONLY
+    for extra in ("O_NONBLOCK", "O_NOCTTY", "O_CLOEXEC", "O_BINARY"):
+        flags |= getattr(os, extra, 0)
+    try:
+        fd = os.open(path, flags)
+    except FileNotFoundError:
+        return "no such file"
+    except IsADirectoryError:
+        return "is a directory, not a recorded steering file"
+    except PermissionError:
+        return "cannot read the file: permission denied"
+    except OSError as e:
+        return f"cannot read the file: {e.strerror or e}"
+    try:
+        mode = os.fstat(fd).st_mode
+        if stat.S_ISDIR(mode):
+            return "is a directory, not a recorded steering file"
+        if not stat.S_ISREG(mode):
+            return "is not a regular file (a FIFO, device or socket); name a .csv or .json file"
+        chunks: list[bytes] = []
+        left = recorded.MAX_BYTES + 1  # one byte past the cap says "too large" without trusting st_size
+        while left > 0:
+            chunk = os.read(fd, min(left, 1 << 20))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            left -= len(chunk)
+        return b"".join(chunks)
+    except OSError as e:
+        return f"cannot read the file: {e.strerror or e}"
+    finally:
+        os.close(fd)
+
+
+def _with_records(values: dict, records: list[_Record]) -> dict:
+    """``values`` with each recorded maneuver's samples (and the amplitude they play at as
+    recorded, ``limits.max_steering_wheel_angle_deg``) filled in; the input is not changed."""
+    if not records:
+        return values
+    out = dict(values)
+    maneuvers = out["maneuvers"] = dict(out["maneuvers"])
+    limits = values.get("limits")
+    full_scale = limits.get("max_steering_wheel_angle_deg") if isinstance(limits, dict) else None
+    for r in records:
+        m = maneuvers[r.name] = dict(maneuvers[r.name])
+        m["t_s"], m["steering_wheel_deg"] = r.data.t_s, r.data.steering_wheel_deg
+        # Only a number: anything else is a schema error of `limits`, and the missing key here is
+        # then dropped as its echo (_is_loader_filled).
+        if isinstance(full_scale, (int, float)) and not isinstance(full_scale, bool):
+            m["full_scale_deg"] = full_scale
+    return out
+
+
 # --------------------------------------------------------------------------- schema errors
 def _validate(values: dict, lines: Mapping[str, int], source: str) -> Spec:
     try:
         return Spec.model_validate(values)
     except ValidationError as exc:
-        problems = [_translate(err, values, lines, source) for err in exc.errors(include_url=False)
-                    if not _is_echo(err)]
+        errs = exc.errors(include_url=False)
+        # Keys the loader fills in fail only as an echo of another problem (their file or the
+        # steering limit is wrong, and that is reported); never drop every error, though.
+        kept = [e for e in errs if not _is_echo(e) and not _is_loader_filled(e)] or list(errs)
+        problems = [_translate(err, values, lines, source) for err in kept]
         raise SpecError(_sorted(problems)) from None
 
 
@@ -408,6 +560,20 @@ def _is_echo(err: Mapping) -> bool:
         return len(value) >= ctx.get("min_length", 0)
     if err["type"] == "too_long" and isinstance(value, tuple):
         return len(value) <= ctx.get("max_length", len(value))
+    return False
+
+
+def _is_loader_filled(err: Mapping) -> bool:
+    """The error is at (or inside) a key that the loader fills in (``spec.LOADER_FILLED``)."""
+    tp: object | None = Spec
+    for seg in err["loc"]:
+        inner = _unwrap(tp)
+        if _is_model(inner) and isinstance(seg, str) and seg in inner.model_fields and \
+                (inner.model_fields[seg].json_schema_extra or {}).get(LOADER_FILLED):
+            return True
+        tp = _step(tp, seg)
+        if tp is None:
+            return False
     return False
 
 
@@ -522,7 +688,8 @@ def _type_at(loc: tuple) -> object | None:
 def _allowed_keys(loc: tuple) -> list[str]:
     tp = _type_at(loc)
     if _is_model(tp):
-        return [field.alias or name for name, field in tp.model_fields.items()]
+        return [field.alias or name for name, field in tp.model_fields.items()
+                if not (field.json_schema_extra or {}).get(LOADER_FILLED)]
     return []
 
 

@@ -6,7 +6,10 @@ The parameter classes live in ``rolldesign.spec`` (``StepSteer`` ... ``JTurn``);
 in docs/maneuvers.md, which also plots every profile. Every profile is 0 before
 ``start_time_s``, steers left (> 0) first and is continuous except the ideal step
 (``ramp_time_s = 0``). Profiles whose ramps are given as a steering *rate* (fishhook, J-turn)
-are not linear in the amplitude: a larger amplitude takes longer to reach.
+are not linear in the amplitude: a larger amplitude takes longer to reach. A ``recorded``
+maneuver (samples read by the loader) is linear between its samples and may steer either way
+first; the amplitude scales it relative to ``full_scale_deg`` (the steering limit), so the design
+set's fraction f plays it at f times the recorded angles.
 
 The road-wheel angle the models use is the steering-wheel angle divided by
 ``vehicle.steering_ratio``; that conversion belongs to the caller (``rolldesign.sim``).
@@ -18,7 +21,7 @@ import math
 
 import numpy as np
 
-from .spec import DoubleLaneChange, Elk, Fishhook, JTurn, Sine, SineWithDwell, StepSteer
+from .spec import DoubleLaneChange, Elk, Fishhook, JTurn, Recorded, Sine, SineWithDwell, StepSteer
 
 __all__ = ["steering_wheel_deg", "maneuver_end_time"]
 
@@ -28,11 +31,13 @@ def steering_wheel_deg(maneuver, t: np.ndarray, amplitude_deg: float) -> np.ndar
 
     Parameters
     ----------
-    maneuver : spec.StepSteer | Sine | Elk | DoubleLaneChange | Fishhook | SineWithDwell | JTurn
+    maneuver : spec.StepSteer | Sine | Elk | DoubleLaneChange | Fishhook | SineWithDwell | JTurn | Recorded
     t : (n,) ndarray, s
         Any times (need not be sorted); before ``start_time_s`` the angle is 0.
     amplitude_deg : float
-        Peak steering-wheel angle A >= 0, deg.
+        Peak steering-wheel angle A >= 0, deg. For ``Recorded``: the record plays at
+        A / ``full_scale_deg`` times its angles (A = fraction x the steering limit = fraction x
+        ``full_scale_deg``, so fraction 1.0 gives the angles as recorded).
 
     Returns
     -------
@@ -43,6 +48,12 @@ def steering_wheel_deg(maneuver, t: np.ndarray, amplitude_deg: float) -> np.ndar
     a = float(amplitude_deg)
     if not (a >= 0 and math.isfinite(a)):
         raise ValueError(f"amplitude must be finite and >= 0, got {amplitude_deg}")
+    if isinstance(maneuver, Recorded):
+        times, angles = maneuver.knots
+        # Linear between samples; np.interp holds the first value (0, checked at load time)
+        # before the first sample and the last value after the last. For fraction 1.0 the scale
+        # is exactly 1.0 (A == full_scale_deg), so the angles are as recorded, bit for bit.
+        return (a / maneuver.full_scale_deg) * np.interp(t, times, angles)
     tau = t - maneuver.start_time_s  # time since the maneuver started
     if isinstance(maneuver, StepSteer):
         if maneuver.ramp_time_s == 0.0:
@@ -78,9 +89,16 @@ def maneuver_end_time(maneuver, amplitude_deg: float) -> float:
 
     The simulator may stop a scenario after this time once the state provably cannot raise the
     peak |LTR_d| any more (``rolldesign.sim``). For a hold maneuver (step steer, J-turn) the
-    constant is A; for the others it is 0.
+    constant is A; for the others it is 0. A recorded maneuver is constant from the first sample
+    of its trailing run of equal angles (its last sample if the last two differ).
     """
     a = float(amplitude_deg)
+    if isinstance(maneuver, Recorded):
+        angles = maneuver.steering_wheel_deg
+        j = len(angles) - 1
+        while j > 0 and angles[j - 1] == angles[-1]:
+            j -= 1
+        return float(maneuver.t_s[j])
     s = maneuver.start_time_s
     if isinstance(maneuver, StepSteer):
         return s + maneuver.ramp_time_s

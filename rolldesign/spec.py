@@ -10,11 +10,17 @@ are strict (``"1300"`` is not a number, ``true`` is not a number) and must be fi
 
 from __future__ import annotations
 
+import hashlib
 import math
-from typing import Annotated, Literal, Union
+from functools import cached_property
+from typing import TYPE_CHECKING, Annotated, Literal, Union
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Discriminator, Field, Tag
+from pydantic import (BaseModel, BeforeValidator, ConfigDict, Discriminator, Field, Tag, ValidationInfo, computed_field,
+                      field_validator, model_validator)
 from pydantic_core import PydanticCustomError
+
+if TYPE_CHECKING:
+    import numpy as np
 
 SCHEMA_VERSION = 1
 
@@ -123,10 +129,53 @@ class Limits(_Model):
 
 
 # --------------------------------------------------------------------------- controller
+class AccelThresholdActivation(_Model):
+    """The papers' activation (MMST paper eq. (13)): the law acts while |a_y| >
+    ``controller.activation_threshold_mps2``, evaluated continuously (no state)."""
+
+    law: Literal["accel_threshold"]
+
+
+class RollLtrActivation(_Model):
+    """Activation on the LTR estimated from the roll state (MMST paper eq. (6) with the selected
+    model's k and c): LTR_hat = -2 (c phi_dot + k phi) / (m g T). Off -> on when |LTR_hat| >=
+    ``on_level``; on -> off when |LTR_hat| < ``off_level`` and the law has been on for at least
+    ``min_on_time_s`` (hysteresis and a minimum on-time). It fires on the very quantity the
+    design limits, so no steering input can keep |LTR| above ``on_level`` with the law off
+    (docs/robust_design.md). ``controller.activation_threshold_mps2`` is not used."""
+
+    law: Literal["roll_ltr"]
+    on_level: Annotated[float, Field(gt=0, le=1)] = 0.6
+    off_level: Annotated[float, Field(ge=0, le=1)] = 0.4
+    min_on_time_s: Annotated[float, Field(ge=0, le=10)] = 0.2
+
+    @field_validator("off_level")
+    @classmethod
+    def _off_not_above_on(cls, v: float, info: ValidationInfo) -> float:
+        on = info.data.get("on_level")
+        if on is not None and not v <= on:
+            raise PydanticCustomError("off_above_on", "must be <= on_level ({on}) for the hysteresis to close",
+                                      {"on": repr(on)})
+        return v
+
+    def min_on_samples(self, sample_time_s: float) -> int:
+        """``min_on_time_s`` in samples (steps) of ``sample_time_s``, rounded up (as the
+        estimator's ``min_dwell_samples``): the law stays on for at least this many samples."""
+        return max(0, math.ceil(self.min_on_time_s / sample_time_s - 1e-9))
+
+
+Activation = Annotated[Union[AccelThresholdActivation, RollLtrActivation], Field(discriminator="law")]
+
+
 class Controller(_Model):
-    """Switched proportional law (MMST paper eq. (11), (13)): u = K a_y while |a_y| > threshold."""
+    """Switched proportional law (MMST paper eq. (11)): u = K a_y while the activation law is on:
+    by default while |a_y| > threshold (eq. (13)), or on the roll-state LTR estimate
+    (``activation.law: roll_ltr``)."""
 
     activation_threshold_mps2: NonNegFloat = 4.0
+    # When the law acts: `accel_threshold` (the papers', uses activation_threshold_mps2) or
+    # `roll_ltr` (hysteresis on the estimated LTR, eq. (6)).
+    activation: Activation = AccelThresholdActivation(law="accel_threshold")
     # How gains are signed in the artifacts. `physical`: u = K a_y with u > 0 braking the right
     # wheels and B_u = [0, -T/(2 Jzz), 0, 0] (paper eq. (3)); stabilising gains are then >= 0.
     # `paper`: the sign printed in the paper's table (14), K_paper = -K_physical.
@@ -246,8 +295,95 @@ class JTurn(_Maneuver):
     rate_degps: Annotated[float, Field(gt=0, le=5000)] = 1000.0
 
 
+# Marks a field that ``rolldesign.loader`` fills in from a file the spec names; a spec never
+# writes it (the loader rejects it in the YAML and leaves it out of "allowed keys" hints).
+LOADER_FILLED = "loader_filled"
+_FILLED = {LOADER_FILLED: True}
+
+# The exact header line of a recorded steering CSV file, and the keys of its JSON form.
+RECORDED_COLUMNS = ("t_s", "steering_wheel_deg")
+
+
+def recorded_csv_text(t_s, steering_wheel_deg) -> str:
+    """The canonical text of a recorded steering file: the header line ``t_s,steering_wheel_deg``,
+    then one ``t,angle`` row per sample in shortest round-trip form (``repr``), LF line ends.
+
+    This is the format `rolldesign verify --save-worst` writes, and what ``Recorded.samples_sha256``
+    hashes: a file in this form hashes to its own SHA-256.
+    """
+    rows = "".join(f"{float(t)!r},{float(a)!r}\n" for t, a in zip(t_s, steering_wheel_deg, strict=True))
+    return ",".join(RECORDED_COLUMNS) + "\n" + rows
+
+
+class Recorded(_Model):
+    """A recorded steering-wheel angle against time, read from ``file`` (a ``.csv`` or ``.json``
+    path relative to the spec's directory) by ``rolldesign.loader``, which validates it (docs/spec.md)
+    and fills in the samples. Linear between samples, the first angle (which must be 0) before the
+    first sample, the last angle held after the last. A steering fraction f of the design set plays
+    the record at f times its angles: the amplitude A the callers pass is f x
+    ``limits.max_steering_wheel_angle_deg`` (= ``full_scale_deg``), so the profile is
+    ``(A / full_scale_deg) x angle(t)``.
+
+    Only the samples enter the spec hash (through ``samples_sha256``), not the file's name: the
+    hash follows meaning, as it ignores the YAML's comments and key order.
+    """
+
+    type: Literal["recorded"]
+    file: Annotated[str, Field(min_length=1, exclude=True)]
+    # Sample times (s since the start of the run, >= 0, strictly increasing) and steering-wheel
+    # angles (deg, > 0 steers left), one per sample; filled in by the loader from `file`.
+    t_s: Annotated[tuple[float, ...], Field(exclude=True, json_schema_extra=_FILLED)]
+    steering_wheel_deg: Annotated[tuple[float, ...], Field(exclude=True, json_schema_extra=_FILLED)]
+    # limits.max_steering_wheel_angle_deg, the amplitude at which the record plays as recorded
+    # (steering fraction 1.0); filled in by the loader. Not hashed: the limit itself is.
+    full_scale_deg: Annotated[PosFloat, Field(exclude=True, json_schema_extra=_FILLED)]
+
+    @model_validator(mode="after")
+    def _samples_are_a_profile(self) -> "Recorded":
+        # The loader checks all of this first, with file and line; this guards records built in
+        # code, because np.interp silently returns garbage for unsorted sample times.
+        t, a = self.t_s, self.steering_wheel_deg
+        if len(t) != len(a) or len(t) < 2:
+            raise ValueError(f"t_s and steering_wheel_deg need the same number (>= 2) of samples, got "
+                             f"{len(t)} and {len(a)}")
+        if not (t[0] >= 0 and all(t1 > t0 for t0, t1 in zip(t, t[1:]))):
+            raise ValueError("t_s must start at >= 0 and be strictly increasing")
+        if a[0] != 0:
+            raise ValueError(f"the first steering_wheel_deg must be 0, got {a[0]!r}")
+        return self
+
+    @computed_field  # type: ignore[prop-decorator]
+    @cached_property
+    def samples_sha256(self) -> str:
+        """SHA-256 of ``recorded_csv_text`` of the samples: in the spec hash, so a change of the
+        samples changes the artifacts, while the file's name, its line ends or how its numbers are
+        spelled (``0.50`` vs ``0.5``, CSV vs JSON) do not."""
+        return hashlib.sha256(recorded_csv_text(self.t_s, self.steering_wheel_deg).encode("ascii")).hexdigest()
+
+    @cached_property
+    def knots(self) -> tuple[np.ndarray, np.ndarray]:
+        """The samples as read-only float64 arrays ``(t_s, steering_wheel_deg)``, both (n,)
+        (converted once: the simulators evaluate the profile per step)."""
+        import numpy as np  # not at import time: loading and validating a spec needs no numpy
+
+        out = []
+        for v in (self.t_s, self.steering_wheel_deg):
+            arr = np.array(v, dtype=np.float64)
+            arr.flags.writeable = False
+            out.append(arr)
+        return out[0], out[1]
+
+    @property
+    def start_time_s(self) -> float:
+        """The last sample of the leading run of zero angles (s): the wheel leaves center after it,
+        as it does after ``start_time_s`` of the other maneuvers. An all-zero record: its last sample."""
+        a = self.steering_wheel_deg
+        k = next((i for i, x in enumerate(a) if x != 0), len(a))
+        return float(self.t_s[k - 1])
+
+
 Maneuver = Annotated[
-    Union[StepSteer, Sine, Elk, DoubleLaneChange, Fishhook, SineWithDwell, JTurn],
+    Union[StepSteer, Sine, Elk, DoubleLaneChange, Fishhook, SineWithDwell, JTurn, Recorded],
     Field(discriminator="type"),
 ]
 

@@ -121,7 +121,7 @@ CASES = [
      ["error: specs/x.yaml:3: vehicle.steering_ratio: required key missing"]),
     ("missing maneuver type", "    type: elk\n", "    hold_time_s: 1\n",
      ["error: specs/x.yaml:29: maneuvers.elk.type: required key missing (one of 'step_steer', 'sine', 'elk', "
-      "'double_lane_change', 'fishhook', 'sine_with_dwell', 'j_turn')"]),
+      "'double_lane_change', 'fishhook', 'sine_with_dwell', 'j_turn', 'recorded')"]),
     # ---- choices and shapes
     ("bad literal", "  gain_sign: physical", "  gain_sign: pos",
      ["error: specs/x.yaml:21: controller.gain_sign: must be one of 'physical', 'paper', got 'pos'"]),
@@ -130,7 +130,7 @@ CASES = [
       "(did you mean 'paper'?)"]),
     ("bad maneuver type", "    type: elk", "    type: elkk",
      ["error: specs/x.yaml:30: maneuvers.elk.type: must be one of 'step_steer', 'sine', 'elk', "
-      "'double_lane_change', 'fishhook', 'sine_with_dwell', 'j_turn', got 'elkk' (did you mean 'elk'?)"]),
+      "'double_lane_change', 'fishhook', 'sine_with_dwell', 'j_turn', 'recorded', got 'elkk' (did you mean 'elk'?)"]),
     ("maneuver parameter out of range", "  elk:\n    type: elk", "  elk:\n    type: elk\n    hold_time_s: -1",
      ["error: specs/x.yaml:31: maneuvers.elk.hold_time_s: must be >= 0, got -1"]),
     ("schema version", "schema_version: 1", "schema_version: 2",
