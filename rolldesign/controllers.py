@@ -24,6 +24,15 @@ The laws, with a_m the measured a_y and sigma the estimator's selected model:
   (the worst-case grid point's, MMST paper section 4: "the fixed gain K_h=0.85 assuming the
   worst case CG height"). The estimator runs as an observer.
 - ``adaptive``: u = K_sigma a_m while |a_m| > a_thr (MMST paper eq. (11), (13), Fig. 3).
+
+With ``controller.activation.law: roll_ltr`` the robust and adaptive laws are on while the
+``RollLtrActivation`` state is on instead of while |a_m| > a_thr (docs/firmware.md). Its input is
+the LTR estimated from the roll state, eq. (6) with the model's k and c:
+``LTR_hat = -2 (c_j phi_dot_j + k_j phi_m) / (m g T)``, phi_m the measured roll angle and
+phi_dot_j the roll rate of bank model j predicted from the samples before this one (its state
+``x_j[1]`` before this sample's advance, the estimate at the same instant as phi_m); j = sigma
+for ``adaptive``, the worst-case grid point of the fixed gain for ``robust``. No sensor beyond a_y
+and phi is needed.
 - ``sliding``: the sliding-mode law (``slidingmode.surface_at`` / ``sliding_mode_command``) of
   the scheduled or robust table at the measured speed, for the estimator's selected model or a
   fixed model (the worst case); always active (the LMI paper's law has no threshold).
@@ -146,6 +155,67 @@ def nearest_grid_index(spec, truth: RollParams) -> int:
     return (near(hs, truth.h) * len(ks) + near(ks, truth.k)) * len(cs) + near(cs, truth.c)
 
 
+def ltr_weight_n(veh) -> float:
+    """m g T (N m), the denominator of eq. (6), as the header's ``LTR_MGT_N`` holds it (float64
+    product in this order, rounded once to the header's scalar)."""
+    return float(veh.m * veh.g * veh.t)
+
+
+class RollLtrActivation:
+    """The roll_ltr activation law sampled as firmware samples it (mutable: the firmware state).
+
+    Per sample, in this order (the C runtime's ``rd_step``, one rounding per operation in
+    ``dtype``)::
+
+        ltr = (-2 (c[j] phi_dot + k[j] phi)) / MGT                       eq. (6)
+        off and |ltr| >= on_level                        -> on, held = 0
+        on and |ltr| < off_level and held >= min_on       -> off
+        if on: held += 1
+
+    so the law stays on for at least ``min_on`` samples. ``step`` returns (on, ltr).
+
+    Parameters
+    ----------
+    k, c : (M,) arrays
+        Roll stiffness (N m/rad) and damping (N m s/rad) of every bank model.
+    mgt : float
+        m g T, N m.
+    on_level, off_level : float
+    min_on : int
+        Samples (``RollLtrActivation.min_on_samples`` of the spec at ``estimator.sample_time_s``).
+    dtype : numpy float type
+        ``np.float32`` emulates a float firmware build.
+    """
+
+    def __init__(self, *, k, c, mgt: float, on_level: float, off_level: float, min_on: int, dtype=np.float64):
+        self.dtype = dtype
+        self._k = np.asarray(k, dtype=dtype)
+        self._c = np.asarray(c, dtype=dtype)
+        self._mgt = dtype(mgt)
+        self._on, self._off = dtype(on_level), dtype(off_level)
+        self._two = dtype(2.0)
+        self.min_on = int(min_on)
+        self.on = False
+        self.held = 0
+
+    def estimate(self, model: int, phi: float, phi_dot: float):
+        """LTR_hat of eq. (6) for bank model ``model`` (dimensionless, in ``dtype``)."""
+        d = self.dtype
+        return (-(self._two * (self._c[model] * d(phi_dot) + self._k[model] * d(phi)))) / self._mgt
+
+    def step(self, model: int, phi: float, phi_dot: float):
+        ltr = self.estimate(model, phi, phi_dot)
+        al = abs(ltr)
+        if not self.on:
+            if al >= self._on:
+                self.on, self.held = True, 0
+        elif al < self._off and self.held >= self.min_on:
+            self.on = False
+        if self.on:
+            self.held += 1
+        return self.on, ltr
+
+
 class SampledController:
     """One controller of ``ControllerChoice`` with its sensors and estimator, as a
     ``closedloop.Controller``; it logs what it saw and chose at every call (mutable by design,
@@ -173,6 +243,16 @@ class SampledController:
         self.steps_per_sample = int(steps_per_sample)
         self.threshold = float(spec.controller.activation_threshold_mps2)
         self.runner = BankRunner(design.bank)
+        act = spec.controller.activation
+        self.activation = None  # the roll_ltr law's state; None: the threshold law (13)
+        if act.law == "roll_ltr":
+            pts = [m.point.params for m in design.bank.models]
+            self.activation = RollLtrActivation(
+                k=[p.k for p in pts], c=[p.c for p in pts], mgt=ltr_weight_n(design.vehicle),
+                on_level=act.on_level, off_level=act.off_level,
+                min_on=act.min_on_samples(design.bank.sample_time_s))
+        self.ltr_estimate: list[float] = []  # roll_ltr: LTR_hat of the sample in force (else nan)
+        self._ltr_hat = math.nan
         self.rng = np.random.default_rng(sensors.seed)
         if choice.kind in ("robust", "adaptive") and design.gains is None:
             raise SpecError(f"the {choice.kind} controller needs the gain table: the spec has no `design` section")
@@ -188,6 +268,7 @@ class SampledController:
         if choice.kind == "sliding":
             self._table = design.sliding.scheduled if choice.sliding_table == "scheduled" else design.sliding.robust
         self._fixed_index = worst_case_index(spec)
+        self._robust_index = robust_gain(design.gains)[1] if design.gains is not None else self._fixed_index
         self._calls = 0
         self._u = 0.0
         self._ay_m = 0.0
@@ -203,8 +284,16 @@ class SampledController:
         return (a_y + s.bias_ay_mps2 + s.noise_std_ay_mps2 * float(n_ay),
                 phi + s.bias_phi_rad + s.noise_std_phi_rad * float(n_phi))
 
-    def _law(self, x: np.ndarray, v: float, a_m: float, sel: int) -> float:
+    def _law(self, x: np.ndarray, v: float, a_m: float, sel: int, phi_dot_prior: np.ndarray) -> float:
         kind = self.choice.kind
+        if self.activation is not None and kind in ("robust", "adaptive", "none"):
+            # roll_ltr runs for `none` too (as an observer: its estimate is logged).
+            j = sel if kind != "robust" else self._robust_index
+            on, self._ltr_hat = self.activation.step(j, self._phi_m, float(phi_dot_prior[j]))
+            if kind == "none" or not on:
+                return 0.0
+            k = self._robust_gain if kind == "robust" else float(self._gains[sel])
+            return k * a_m
         if kind == "none":
             return 0.0
         if kind in ("robust", "adaptive"):
@@ -221,12 +310,14 @@ class SampledController:
     def __call__(self, t: float, x: np.ndarray, v: float, a_y: float) -> float:
         if self._calls % self.steps_per_sample == 0:
             self._ay_m, self._phi_m = self._measure(a_y, float(x[3]))
+            phi_dot_prior = self.runner.x[:, 1].copy()  # x_j[1] predicted from the samples before this one
             sel = self.runner.step(self._ay_m, self._phi_m)
-            self._u = self._law(x, v, self._ay_m, sel)
+            self._u = self._law(x, v, self._ay_m, sel, phi_dot_prior)
         self._calls += 1
         self.ay_measured.append(self._ay_m)
         self.phi_measured.append(self._phi_m)
         self.selected.append(self.runner.selected)
+        self.ltr_estimate.append(float(self._ltr_hat))
         self.cost_j.append(np.array(self.runner.cost_j, dtype=np.float64))
         return self._u
 
@@ -236,5 +327,5 @@ def grid_heights(points: tuple[GridPoint, ...]) -> np.ndarray:
     return np.array([p.params.h for p in points])
 
 
-__all__ = ["KINDS", "Sensors", "ControllerChoice", "SampledController", "robust_gain", "nearest_grid_index",
-           "grid_heights"]
+__all__ = ["KINDS", "Sensors", "ControllerChoice", "SampledController", "RollLtrActivation", "ltr_weight_n",
+           "robust_gain", "nearest_grid_index", "grid_heights"]

@@ -16,6 +16,11 @@ Two criteria, both reported for every gain (``design.criterion`` picks the one b
     reached by delta = delta_max sign(h(T - t)) as T -> inf). Worst over the design speeds;
     delta_max is the steering limit at the road wheel. It ignores the threshold (13) and the
     speed law, so it certifies a different (always-active) loop; docs/reproduction.md compares.
+    It is the same for every activation law (``controller.activation``): the always-active loop
+    is what any law runs while it is on.
+
+The simulation criterion runs the spec's activation law: the threshold (13) or ``roll_ltr``
+(``sim.LoopSettings.from_spec``; the on/off state and on-timer per scenario in the kernel).
 
 Sign: u > 0 brakes the right wheels and B_u = [0, -T/(2 Jzz), 0, 0] (eq. (3)), so with
 u = K a_y the stabilising gains are K >= 0 ("physical"). The paper's table (14) prints -K.
@@ -587,7 +592,11 @@ def _infeasible_text(spec, pt: GridPoint, samples, ev: _Evaluator, top: _Evaluat
         head = (f"no gain up to design.bisection.gain_max = {gmax:g} N/(m/s^2) keeps the certified peak |LTR_d| "
                 f"<= {limit:g} at {pt.label}: at K = {gmax:g} the always-active loop reaches {cert[0]:.4f} at "
                 f"{cert[1]:g} m/s.")
-    return (head + f" To change: raise design.bisection.gain_max; lower controller.activation_threshold_mps2 "
-            f"(now {thr:g} m/s^2: the controller is off while |a_y| is below it, e.g. mid-reversal); lower "
+    act = spec.controller.activation
+    lever = (f"lower controller.activation_threshold_mps2 (now {thr:g} m/s^2: the controller is off while |a_y| "
+             f"is below it, e.g. mid-reversal)" if act.law == "accel_threshold" else
+             f"lower controller.activation.on_level (now {act.on_level:g}: the controller is off until the "
+             f"estimated |LTR| reaches it) or raise controller.activation.min_on_time_s")
+    return (head + f" To change: raise design.bisection.gain_max; {lever}; lower "
             f"limits.max_speed_mps / design.speeds_mps or limits.max_steering_wheel_angle_deg / "
             f"design.steering_fractions; or drop '{sc.maneuver}' from design.maneuvers.")

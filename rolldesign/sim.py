@@ -11,6 +11,14 @@ The loop (MMST paper eq. (3), (6), (11), (13); speed law reconstructed, see belo
     m v' = -|u|     (speed_dynamics "braking"),  v' = 0 ("constant")
     LTR_d = C_ltr x                                        (6)
 
+With ``activation_law="roll_ltr"`` (``controller.activation``) the law is instead on while a
+per-scenario on/off state is on: decided at every step end t_k from the true LTR_d(t_k) (eq. (6),
+the grid point's k and c), on at |LTR_d| >= on level, off at |LTR_d| < off level once on for
+ceil(min_on_time_s / dt) steps, and held over the RK4 step (u = sat(K a_y) in every stage while
+on). The settle exit below proves "off for good" against the on level and "on for good" against
+the off level instead of the a_y threshold. The default law's arithmetic is unchanged (bit for
+bit: its threshold is now read per lane, ``_R_THR``).
+
 Paper eq. (4) (the speed equation) is lost in the OCR; the text says the engine balances rolling
 resistance and drag, so only the brake force decelerates the car: ``m dv/dt = -|u|``. A(v) is
 singular at v = 0, so braking stops at ``MIN_SPEED_MPS`` (a stopped car does not brake on).
@@ -83,6 +91,7 @@ __all__ = [
     "simulate_batch",
     "simulate_reference",
     "trace_reference",
+    "roll_ltr_decision",
 ]
 
 # Braking stops at this speed: A(v) has 1/v and 1/v^2 entries (eq. (3)). At 1 m/s a_y is below
@@ -296,6 +305,15 @@ class LoopSettings:
         A scenario breaks the limit when |LTR_d| > ltr_limit.
     settle_tolerance : float | None
         LTR units; the settle exit's slack (see the module docstring). None disables it.
+    activation_law : "accel_threshold" | "roll_ltr"
+        When u = K a_y acts: while |a_y| > activation_threshold_mps2 (eq. (13), evaluated in
+        every RK4 stage), or the roll-LTR law with hysteresis and minimum on-time (module
+        docstring; ``activation_threshold_mps2`` is then not used).
+    ltr_on_level, ltr_off_level : float
+        ``roll_ltr``: on when |LTR_d| >= on level; off when |LTR_d| < off level after
+        ``min_on_time_s``.
+    min_on_time_s : float
+        ``roll_ltr``: s; the law stays on for ``ceil(min_on_time_s / dt)`` steps at least.
     """
 
     activation_threshold_mps2: float
@@ -303,17 +321,32 @@ class LoopSettings:
     speed_dynamics: str
     ltr_limit: float
     settle_tolerance: float | None = 1e-4
+    activation_law: str = "accel_threshold"
+    ltr_on_level: float = 0.0
+    ltr_off_level: float = 0.0
+    min_on_time_s: float = 0.0
 
     @classmethod
     def from_spec(cls, spec) -> "LoopSettings":
         c, d = spec.controller, spec.design
+        act = c.activation
+        roll = act.law == "roll_ltr"
         return cls(
             activation_threshold_mps2=float(c.activation_threshold_mps2),
             max_brake_force_n=math.inf if c.max_brake_force_n is None else float(c.max_brake_force_n),
             speed_dynamics=d.speed_dynamics,
             ltr_limit=float(spec.limits.ltr_limit),
             settle_tolerance=float(d.settle_tolerance),
+            activation_law=act.law,
+            ltr_on_level=float(act.on_level) if roll else 0.0,
+            ltr_off_level=float(act.off_level) if roll else 0.0,
+            min_on_time_s=float(act.min_on_time_s) if roll else 0.0,
         )
+
+    def min_on_steps(self, time_step_s: float) -> int:
+        """``min_on_time_s`` in steps of ``time_step_s``, rounded up (as
+        ``spec.RollLtrActivation.min_on_samples``)."""
+        return max(0, math.ceil(self.min_on_time_s / time_step_s - 1e-9))
 
 
 @dataclass(frozen=True)
@@ -378,6 +411,10 @@ class SimResult:
     ltr_end: np.ndarray
 
 
+# Activation laws, by the code the kernel takes.
+_LAWS = {"accel_threshold": 0, "roll_ltr": 1}
+
+
 def _check(plants: PlantTable, inputs: SteeringInputs, batch: Batch, settings: LoopSettings):
     s = batch.size
     plant = np.ascontiguousarray(batch.plant, dtype=np.int64)
@@ -401,6 +438,11 @@ def _check(plants: PlantTable, inputs: SteeringInputs, batch: Batch, settings: L
         raise ValueError("gains must be finite")
     if settings.speed_dynamics not in ("braking", "constant"):
         raise ValueError(f"unknown speed_dynamics {settings.speed_dynamics!r}")
+    if settings.activation_law not in _LAWS:
+        raise ValueError(f"unknown activation_law {settings.activation_law!r}")
+    if settings.activation_law == "roll_ltr" and not (0.0 <= settings.ltr_off_level <= settings.ltr_on_level
+                                                      and settings.min_on_time_s >= 0.0):
+        raise ValueError("roll_ltr needs 0 <= ltr_off_level <= ltr_on_level and min_on_time_s >= 0")
     return plant, steer, v0, gain, group
 
 
@@ -443,6 +485,8 @@ def simulate_batch(plants: PlantTable, inputs: SteeringInputs, batch: Batch, *,
         dt, inputs.n_steps, float(settings.activation_threshold_mps2), float(settings.max_brake_force_n),
         settings.speed_dynamics == "braking", 1.0 / plants.mass_kg, MIN_SPEED_MPS,
         float(settings.ltr_limit), bool(stop_at_violation), tol, check_every, n_workers,
+        np.int64(_LAWS[settings.activation_law]), float(settings.ltr_on_level), float(settings.ltr_off_level),
+        np.int64(settings.min_on_steps(dt)),
         out_f, out_i,
     )
     if n_workers == 1:
@@ -483,10 +527,12 @@ prange = range
 # results do not depend on which lane or worker ran a scenario.
 _LANES = 32
 # Rows of the lane block w (row r at w[r * _LANES : (r + 1) * _LANES]): the 23 packed
-# coefficients (``_PACKED`` order), the state, the speed, the gain, and delta at t_k,
-# t_k + dt/2, t_k + dt.
-_R_XB, _R_XR, _R_XP, _R_XF, _R_V, _R_KG, _R_D0, _R_DH, _R_D1 = range(23, 32)
-_W_ROWS = 32
+# coefficients (``_PACKED`` order), the state, the speed, the gain, delta at t_k,
+# t_k + dt/2, t_k + dt, and the lane's activation threshold of this step: a_thr for the
+# accel_threshold law; for roll_ltr -inf while the law is on (|a_y| > -inf: every finite a_y) and
+# +inf while it is off, so the stage computes both laws with the same comparison.
+_R_XB, _R_XR, _R_XP, _R_XF, _R_V, _R_KG, _R_D0, _R_DH, _R_D1, _R_THR = range(23, 33)
+_W_ROWS = 33
 # Rows of the step output o: the new state (4), the new speed, LTR_d and the mode code (the
 # mode of all four stages if they agree, else 3).
 _O_LTR, _O_MODE = 5, 6
@@ -526,12 +572,14 @@ def _lane_stage_py(w, l, b, r, pd, f, v, d, kg, thr, umax, braking, inv_m, vmin)
     return db, dr, dpd, df, dv, mode
 
 
-def _lanes_step_py(w, o, n_act, dt, thr, umax, braking, inv_m, vmin):
+def _lanes_step_py(w, o, n_act, dt, umax, braking, inv_m, vmin):
     """One classical RK4 step of lanes 0 .. n_act - 1 (the switching law and the saturation in
-    every stage); the new state, speed, LTR_d and mode code go to o."""
+    every stage, the lane's threshold from row _R_THR); the new state, speed, LTR_d and mode
+    code go to o."""
     h2 = 0.5 * dt
     h6 = dt / 6.0
     for l in range(n_act):
+        thr = w[_R_THR * _LANES + l]
         xb = w[_R_XB * _LANES + l]
         xr = w[_R_XR * _LANES + l]
         xp = w[_R_XP * _LANES + l]
@@ -599,7 +647,7 @@ def _solve_py(m, b, n):
     return True
 
 
-def _settle_data_py(f, g, c_ltr, c_ay, d_ay_v, dfin, lyap, rhs, chol, xeq, tmp, mode, kg, thr, umax):
+def _settle_data_py(f, g, c_ltr, c_ay, d_ay_v, dfin, lyap, rhs, chol, xeq, tmp, mode, kg, thr, umax, law, on_lv, off_lv):
     """For the LTI loop x' = f x + g dfin (controller mode 0 off, 1 on with gain kg): x_eq, and
     the Cholesky factor of P (f'P + Pf = -I) in chol, gamma_ltr = sqrt(c_ltr P^-1 c_ltr') and
     gamma_ay likewise. Returns (ok, ltr_eq, ay_eq, gamma_ltr, gamma_ay); ok is False if f is not
@@ -623,10 +671,17 @@ def _settle_data_py(f, g, c_ltr, c_ay, d_ay_v, dfin, lyap, rhs, chol, xeq, tmp, 
     # which would otherwise run at every check while the controller chatters along |a_y| =
     # threshold during a held steer (the speed changes in every "on" interval). Same decisions,
     # same results; the settle exit of a step steer's hold cost 3 .. 5 x its integration before.
-    if mode == 0 and not (abs(ay_eq) < thr):
-        return False, 0.0, 0.0, 0.0, 0.0
-    if mode == 1 and not (abs(ay_eq) > thr and abs(kg) * abs(ay_eq) < umax):
-        return False, 0.0, 0.0, 0.0, 0.0
+    # For roll_ltr the same holds with the LTR bounds against the on and off levels.
+    if law == 0:
+        if mode == 0 and not (abs(ay_eq) < thr):
+            return False, 0.0, 0.0, 0.0, 0.0
+        if mode == 1 and not (abs(ay_eq) > thr and abs(kg) * abs(ay_eq) < umax):
+            return False, 0.0, 0.0, 0.0, 0.0
+    else:
+        if mode == 0 and not (abs(ltr_eq) < on_lv):
+            return False, 0.0, 0.0, 0.0, 0.0
+        if mode == 1 and not (abs(ltr_eq) >= off_lv and abs(kg) * abs(ay_eq) < umax):
+            return False, 0.0, 0.0, 0.0, 0.0
     # Lyapunov equation f'P + P f = -I as 16 linear equations in P (row-major index 4i + j):
     # (f'P)_ij = sum_k f_ki P_kj, (P f)_ij = sum_k P_ik f_kj.
     for r in range(16):
@@ -673,14 +728,16 @@ def _settle_data_py(f, g, c_ltr, c_ay, d_ay_v, dfin, lyap, rhs, chol, xeq, tmp, 
 
 
 # Per-lane bookkeeping, column = lane: integers (li) and floats (lf).
-_I_SID, _I_K, _I_ROW, _I_GROUP, _I_PLANT, _I_NEXT, _I_CONST, _I_VIOL, _I_SDMODE = range(9)
-_I_ROWS = 9
-_F_PEAK, _F_TPEAK, _F_DFIN, _F_SDV, _F_SDOK, _F_LTREQ, _F_AYEQ, _F_GAML, _F_GAMA = range(9)
-_F_ROWS = 9
+# _I_ON / _I_HELD: the roll_ltr law's state (on, and steps it has been on since it switched on);
+# _F_LTR: signed LTR_d at the lane's current step end (what the roll_ltr decision reads).
+_I_SID, _I_K, _I_ROW, _I_GROUP, _I_PLANT, _I_NEXT, _I_CONST, _I_VIOL, _I_SDMODE, _I_ON, _I_HELD = range(11)
+_I_ROWS = 11
+_F_PEAK, _F_TPEAK, _F_DFIN, _F_SDV, _F_SDOK, _F_LTREQ, _F_AYEQ, _F_GAML, _F_GAMA, _F_LTR = range(10)
+_F_ROWS = 10
 
 
 def _load_py(l, nxt, step, w, li, lf, packed, delta, k_const, plant, steer, v0, gain, group, group_failed,
-             n, stop, check_every, out_f, out_i):
+             n, stop, check_every, thr, law, out_f, out_i):
     """Put the worker's next scenario (nxt, nxt + step, ...) that still has to run into lane l.
     A scenario whose group has already failed is finished on the spot (aborted, nothing
     simulated). Returns (the next scenario index, whether lane l got one)."""
@@ -708,6 +765,10 @@ def _load_py(l, nxt, step, w, li, lf, packed, delta, k_const, plant, steer, v0, 
         w[_R_XF * _LANES + l] = 0.0
         w[_R_V * _LANES + l] = v0[s]
         w[_R_KG * _LANES + l] = gain[s]
+        w[_R_THR * _LANES + l] = thr if law == 0 else math.inf  # roll_ltr starts off
+        li[_I_ON, l] = 0
+        li[_I_HELD, l] = 0
+        lf[_F_LTR, l] = 0.0
         li[_I_SID, l] = s
         li[_I_K, l] = 0
         li[_I_ROW, l] = r
@@ -753,7 +814,7 @@ def _move_py(src, dst, w, li, lf, chol, xeq):
 
 
 def _settle_py(l, w, o, li, lf, chol, xeq, a3, bd3, bu2, cay3, day2, cltr2, thr, umax, braking, vmin, limit, tol,
-               f, g, cay_v, lyap, rhs, tmp):
+               f, g, cay_v, lyap, rhs, tmp, law, on_lv, off_lv):
     """The settle test of lane l after its step (module docstring). Returns True if the
     scenario may stop now; lf[_F_PEAK, l] then holds the peak to report (the larger of the
     sampled peak and the bound on the rest of the run)."""
@@ -785,7 +846,8 @@ def _settle_py(l, w, o, li, lf, chol, xeq, a3, bd3, bu2, cay3, day2, cltr2, thr,
             for j in range(4):
                 f[i, j] = a[0, i, j] + a[1, i, j] * wi + a[2, i, j] * w2 + bu[i] * kk * cay_v[j]
         ok, ltr_eq, ay_eq, gam_l, gam_a = _settle_data(f, g, cltr2[p], cay_v, day_v, lf[_F_DFIN, l], lyap, rhs,
-                                                       chol[l], xeq[l], tmp, m1, kg, thr, umax)
+                                                       chol[l], xeq[l], tmp, m1, kg, thr, umax, law, on_lv,
+                                                       off_lv)
         lf[_F_SDOK, l] = 1.0 if ok else 0.0
         lf[_F_LTREQ, l] = ltr_eq
         lf[_F_AYEQ, l] = ay_eq
@@ -810,12 +872,21 @@ def _settle_py(l, w, o, li, lf, chol, xeq, a3, bd3, bu2, cay3, day2, cltr2, thr,
     gam_a = lf[_F_GAMA, l]
     ay_hi = abs(ay_eq) + gam_a * rv
     ay_lo = abs(ay_eq) - gam_a * rv
-    if m1 == 0 and not (ay_hi < thr):
-        return False  # could switch on later
-    if m1 == 1 and not (ay_lo > thr and abs(kg) * ay_hi < umax):
-        return False  # could switch off or saturate later
-    peak = lf[_F_PEAK, l]
     bound = abs(lf[_F_LTREQ, l]) + lf[_F_GAML, l] * rv
+    if law == 0:
+        if m1 == 0 and not (ay_hi < thr):
+            return False  # could switch on later
+        if m1 == 1 and not (ay_lo > thr and abs(kg) * ay_hi < umax):
+            return False  # could switch off or saturate later
+    else:
+        # roll_ltr switches on only at |LTR_d| >= on level and off only at |LTR_d| < off level
+        # (whatever its on-timer): |LTR_d(t)| <= bound < on level keeps it off for good, and
+        # |LTR_d(t)| >= |LTR_eq| - gamma_ltr sqrt(V) >= off level keeps it on for good.
+        if m1 == 0 and not (bound < on_lv):
+            return False  # could switch on later
+        if m1 == 1 and not (abs(lf[_F_LTREQ, l]) - lf[_F_GAML, l] * rv >= off_lv and abs(kg) * ay_hi < umax):
+            return False  # could switch off or saturate later
+    peak = lf[_F_PEAK, l]
     if bound > peak + tol:
         return False
     if bound > limit and not (peak > limit):
@@ -827,18 +898,18 @@ def _settle_py(l, w, o, li, lf, chol, xeq, a3, bd3, bu2, cay3, day2, cltr2, thr,
 
 def _kernel_py(packed, a3, bd3, bu2, cay3, day2, cltr2, delta, k_const, plant, steer, v0, gain, group,
                group_failed, dt, n, thr, umax, braking, inv_m, vmin, limit, stop, tol,
-               check_every, n_workers, out_f, out_i):
+               check_every, n_workers, law, on_lv, off_lv, min_on, out_f, out_i):
     # Worker c takes scenarios c, c + n_workers, ... (interleaved: neighbouring scenarios of a
     # design set cost alike, so the workers' loads balance).
     for c in prange(n_workers):
         _worker(np.int64(c), packed, a3, bd3, bu2, cay3, day2, cltr2, delta, k_const, plant, steer, v0, gain, group,
                 group_failed, dt, n, thr, umax, braking, inv_m, vmin, limit, stop, tol, check_every, n_workers,
-                out_f, out_i)
+                law, on_lv, off_lv, min_on, out_f, out_i)
 
 
 def _worker_py(first, packed, a3, bd3, bu2, cay3, day2, cltr2, delta, k_const, plant, steer, v0, gain, group,
                group_failed, dt, n, thr, umax, braking, inv_m, vmin, limit, stop, tol, check_every, n_workers,
-               out_f, out_i):
+               law, on_lv, off_lv, min_on, out_f, out_i):
     """Simulate scenarios first, first + n_workers, ... in lanes (see ``_LANES``)."""
     if True:
         w = np.zeros(_W_ROWS * _LANES)
@@ -859,7 +930,7 @@ def _worker_py(first, packed, a3, bd3, bu2, cay3, day2, cltr2, delta, k_const, p
         n_act = 0
         while n_act < _LANES:
             nxt, ok = _load(n_act, nxt, n_workers, w, li, lf, packed, delta, k_const, plant, steer, v0, gain, group,
-                            group_failed, n, stop, check_every, out_f, out_i)
+                            group_failed, n, stop, check_every, thr, law, out_f, out_i)
             if not ok:
                 break
             n_act += 1
@@ -870,7 +941,18 @@ def _worker_py(first, packed, a3, bd3, bu2, cay3, day2, cltr2, delta, k_const, p
                 w[_R_D0 * _LANES + l] = delta[r, j]
                 w[_R_DH * _LANES + l] = delta[r, j + 1]
                 w[_R_D1 * _LANES + l] = delta[r, j + 2]
-            _lanes_step(w, o, min(_LANES, (n_act + _VECTOR_WIDTH - 1) // _VECTOR_WIDTH * _VECTOR_WIDTH), dt, thr,
+                if law == 1:
+                    # roll_ltr at t_k from LTR_d(t_k), held over the step: on at |LTR_d| >= on
+                    # level; off at |LTR_d| < off level once on for >= min_on steps.
+                    al = abs(lf[_F_LTR, l])
+                    if li[_I_ON, l] == 0:
+                        if al >= on_lv:
+                            li[_I_ON, l] = 1
+                            li[_I_HELD, l] = 0
+                    elif al < off_lv and li[_I_HELD, l] >= min_on:
+                        li[_I_ON, l] = 0
+                    w[_R_THR * _LANES + l] = -math.inf if li[_I_ON, l] == 1 else math.inf
+            _lanes_step(w, o, min(_LANES, (n_act + _VECTOR_WIDTH - 1) // _VECTOR_WIDTH * _VECTOR_WIDTH), dt,
                         umax, braking, inv_m, vmin)
             for l in range(n_act):
                 w[_R_XB * _LANES + l] = o[0 * _LANES + l]
@@ -883,6 +965,9 @@ def _worker_py(first, packed, a3, bd3, bu2, cay3, day2, cltr2, delta, k_const, p
                 k = li[_I_K, l] + 1
                 li[_I_K, l] = k
                 fin[l] = 1
+                lf[_F_LTR, l] = o[_O_LTR * _LANES + l]
+                if li[_I_ON, l] == 1:
+                    li[_I_HELD, l] += 1
                 al = abs(o[_O_LTR * _LANES + l])
                 if not (al < math.inf):  # inf or nan: the loop diverged
                     lf[_F_PEAK, l] = math.inf
@@ -906,7 +991,7 @@ def _worker_py(first, packed, a3, bd3, bu2, cay3, day2, cltr2, delta, k_const, p
                         continue
                     if tol >= 0.0 and k >= li[_I_CONST, l]:
                         if _settle(l, w, o, li, lf, chol, xeq, a3, bd3, bu2, cay3, day2, cltr2, thr, umax, braking,
-                                   vmin, limit, tol, f, g, cay_v, lyap, rhs, tmp):
+                                   vmin, limit, tol, f, g, cay_v, lyap, rhs, tmp, law, on_lv, off_lv):
                             _finish(l, k, False, dt, w, o, li, lf, out_f, out_i)
                             continue
                 if k == n:
@@ -921,7 +1006,7 @@ def _worker_py(first, packed, a3, bd3, bu2, cay3, day2, cltr2, delta, k_const, p
                     l += 1
                     continue
                 nxt, ok = _load(l, nxt, n_workers, w, li, lf, packed, delta, k_const, plant, steer, v0, gain, group,
-                                group_failed, n, stop, check_every, out_f, out_i)
+                                group_failed, n, stop, check_every, thr, law, out_f, out_i)
                 if ok:
                     fin[l] = 0
                     l += 1
@@ -983,7 +1068,8 @@ class Trace:
     x : (S, n_steps + 1, 4) ndarray
         [beta (rad), psi_dot (rad/s), phi_dot (rad/s), phi (rad)].
     speed_mps, ay_mps2, u_n, ltr, delta_rad : (S, n_steps + 1) ndarrays
-        a_y, u and delta at t_k (u as the law (13) gives it from the state at t_k).
+        a_y, u and delta at t_k (u as the law (13) gives it from the state at t_k; for roll_ltr
+        with the on/off state decided at t_k, the one in force over the step that starts there).
     """
 
     t_s: np.ndarray
@@ -1010,13 +1096,19 @@ class _NumpyLoop:
         self.umax = settings.max_brake_force_n
         self.braking = settings.speed_dynamics == "braking"
         self.inv_m = 1.0 / plants.mass_kg
+        # roll_ltr: the law's on/off state of the current step, (S,) bool; None for accel_threshold.
+        self.gate = None if settings.activation_law == "accel_threshold" else np.zeros(len(gain), dtype=bool)
 
-    def ay_u(self, x, v, d):
+    def ay_u(self, x, v, d, gate=None):
         vv = np.maximum(v, MIN_SPEED_MPS)
         phi = np.stack([vv, np.ones_like(vv), 1.0 / vv, 1.0 / vv**2], axis=1)  # (S, 4)
         c = np.einsum("sb,sbj->sj", phi, self.cay)
         ay = np.einsum("sj,sj->s", c, x) + np.einsum("sb,sb->s", phi, self.day) * d
-        u = np.where(np.abs(ay) > self.thr, self.k * ay, 0.0)
+        if self.gate is None:
+            on = np.abs(ay) > self.thr
+        else:
+            on = self.gate if gate is None else gate
+        u = np.where(on, self.k * ay, 0.0)
         return ay, np.clip(u, -self.umax, self.umax)
 
     def __call__(self, x, v, d):
@@ -1030,10 +1122,26 @@ class _NumpyLoop:
         return dx, dv
 
 
+def roll_ltr_decision(on: np.ndarray, held: np.ndarray, ltr: np.ndarray, *, on_level: float, off_level: float,
+                      min_on: int) -> tuple[np.ndarray, np.ndarray]:
+    """One decision of the roll_ltr activation law, batched: (on, held) before the sample and the
+    sample's LTR estimate -> (on, held) in force for the sample. Off -> on when |LTR| >= on_level
+    (held restarts at 0); on -> off when |LTR| < off_level and held >= min_on. ``held`` counts the
+    samples the law has been on before this one; the caller adds 1 after every sample it is on."""
+    al = np.abs(ltr)
+    turn_on = ~on & (al >= on_level)
+    turn_off = on & (al < off_level) & (held >= min_on)
+    return (on | turn_on) & ~turn_off, np.where(turn_on, 0, held)
+
+
 def _reference_run(plants, inputs, batch, settings, stop_at_violation, record):
     plant, steer, v0, gain, group = _check(plants, inputs, batch, settings)
     s, n, dt = batch.size, inputs.n_steps, inputs.time_step_s
     f = _NumpyLoop(plants, plant, gain, settings)
+    held = np.zeros(s, dtype=np.int64)
+    min_on = settings.min_on_steps(dt)
+    ltr_now = np.zeros(s)
+    gates = [] if record and f.gate is not None else None
     delta = inputs.road_wheel_rad[steer]  # (S, 2n + 1)
     x = np.zeros((s, 4))
     v = v0.copy()
@@ -1050,6 +1158,11 @@ def _reference_run(plants, inputs, batch, settings, stop_at_violation, record):
         hist.append((x.copy(), v.copy()))
     for k in range(n):
         d0, dh, d1 = delta[:, 2 * k], delta[:, 2 * k + 1], delta[:, 2 * k + 2]
+        if f.gate is not None:
+            f.gate, held = roll_ltr_decision(f.gate, held, ltr_now, on_level=settings.ltr_on_level,
+                                             off_level=settings.ltr_off_level, min_on=min_on)
+            if record:
+                gates.append(f.gate.copy())
         k1x, k1v = f(x, v, d0)
         k2x, k2v = f(x + 0.5 * dt * k1x, v + 0.5 * dt * k1v, dh)
         k3x, k3v = f(x + 0.5 * dt * k2x, v + 0.5 * dt * k2v, dh)
@@ -1059,6 +1172,9 @@ def _reference_run(plants, inputs, batch, settings, stop_at_violation, record):
         x = np.where(running[:, None], xn, x)
         v = np.where(running, vn, v)
         ltr = np.einsum("sj,sj->s", f.cl, x)
+        if f.gate is not None:
+            held = np.where(running & f.gate, held + 1, held)
+            ltr_now = np.where(running, ltr, ltr_now)
         al = np.where(np.isfinite(ltr), np.abs(ltr), np.inf)
         higher = running & (al > peak)
         peak = np.where(higher, al, peak)
@@ -1082,7 +1198,11 @@ def _reference_run(plants, inputs, batch, settings, stop_at_violation, record):
             break
     res = SimResult(peak_ltr=peak, t_peak_s=t_peak, violated=violated, aborted=aborted,
                     t_stop_s=k_stop * dt, speed_end_mps=v, ltr_end=ltr_end)
-    return res, (f, delta, hist)
+    if record and f.gate is not None:
+        # The decision at the last recorded instant (no step follows it), for its u.
+        gates.append(roll_ltr_decision(f.gate, held, ltr_now, on_level=settings.ltr_on_level,
+                                       off_level=settings.ltr_off_level, min_on=min_on)[0])
+    return res, (f, delta, hist, gates)
 
 
 def simulate_reference(plants: PlantTable, inputs: SteeringInputs, batch: Batch, *,
@@ -1097,7 +1217,7 @@ def trace_reference(plants: PlantTable, inputs: SteeringInputs, batch: Batch, *,
                     settings: LoopSettings) -> Trace:
     """Full-horizon time histories of the scenarios of ``batch`` (numpy RK4 as
     ``simulate_reference``, never stopping early): for plots and tests."""
-    _, (f, delta, hist) = _reference_run(plants, inputs, batch, settings, False, record=True)
+    _, (f, delta, hist, gates) = _reference_run(plants, inputs, batch, settings, False, record=True)
     n_rec = len(hist)
     x = np.stack([h[0] for h in hist], axis=1)  # (S, n_rec, 4)
     v = np.stack([h[1] for h in hist], axis=1)
@@ -1105,7 +1225,7 @@ def trace_reference(plants: PlantTable, inputs: SteeringInputs, batch: Batch, *,
     ay = np.empty_like(v)
     u = np.empty_like(v)
     for k in range(n_rec):
-        ay[:, k], u[:, k] = f.ay_u(x[:, k], v[:, k], d[:, k])
+        ay[:, k], u[:, k] = f.ay_u(x[:, k], v[:, k], d[:, k], None if gates is None else gates[k])
     ltr = np.einsum("sj,skj->sk", f.cl, x)
     return Trace(t_s=np.arange(n_rec) * inputs.time_step_s, x=x, speed_mps=v, ay_mps2=ay, u_n=u, ltr=ltr,
                  delta_rad=d)

@@ -52,8 +52,20 @@ rd_status rd_init(rd_state *st, const rd_config *cfg)
     if (cfg->gain != NULL &&
         (!(cfg->gain_sign == RD_ONE || cfg->gain_sign == -RD_ONE) ||
          !(cfg->activation_threshold_mps2 >= RD_ZERO) ||
-         !rd_finite(cfg->activation_threshold_mps2))) {
+         !rd_finite(cfg->activation_threshold_mps2) ||
+         (cfg->activation_law != RD_ACTIVATION_ACCEL_THRESHOLD &&
+          cfg->activation_law != RD_ACTIVATION_ROLL_LTR))) {
         return RD_ERR_CONFIG;
+    }
+    if (cfg->gain != NULL && cfg->activation_law == RD_ACTIVATION_ROLL_LTR) {
+        if (cfg->roll_stiffness == NULL || cfg->roll_damping == NULL) {
+            return RD_ERR_NULL;
+        }
+        if (!rd_finite(cfg->ltr_on_level) || !rd_finite(cfg->ltr_off_level) ||
+            !rd_finite(cfg->ltr_mgt_n) || !(cfg->ltr_off_level >= RD_ZERO) ||
+            !(cfg->ltr_off_level <= cfg->ltr_on_level) || !(cfg->ltr_mgt_n > RD_ZERO)) {
+            return RD_ERR_CONFIG;
+        }
     }
     st->cfg = cfg;
     rd_reset(st);
@@ -74,6 +86,21 @@ void rd_reset(rd_state *st)
     }
     st->selected = st->cfg->initial_model;
     st->held = 0u;
+    st->on_held = 0u;
+    st->law_on = 0u;
+}
+
+rd_real_t rd_ltr_estimate(const rd_config *cfg, unsigned int model, rd_real_t phi_rad,
+                          rd_real_t phi_dot_radps)
+{
+    if (cfg == NULL || cfg->roll_stiffness == NULL || cfg->roll_damping == NULL ||
+        model >= cfg->n_models) {
+        return RD_ZERO;
+    }
+    /* (6) LTR = -2 (c phi_dot + k phi) / (m g T); -2 * () is exact. */
+    return (-((rd_real_t)2 * (cfg->roll_damping[model] * phi_dot_radps +
+                              cfg->roll_stiffness[model] * phi_rad))) /
+           cfg->ltr_mgt_n;
 }
 
 rd_real_t rd_proportional_command(const rd_config *cfg, unsigned int model, rd_real_t a_y_mps2,
@@ -134,6 +161,7 @@ rd_status rd_step(rd_state *st, rd_real_t a_y_mps2, rd_real_t phi_rad, rd_output
     unsigned int next;
     rd_real_t decay, ts, alpha, beta;
     unsigned char on = 0u;
+    rd_real_t phi_dot_prior[RD_MAX_MODELS]; /* x_i[1] before the advance (roll_ltr's estimate) */
 
     if (st == NULL || st->cfg == NULL || out == NULL) {
         return RD_ERR_NULL;
@@ -146,6 +174,7 @@ rd_status rd_step(rd_state *st, rd_real_t a_y_mps2, rd_real_t phi_rad, rd_output
         out->active = 0u;
         out->switched = 0u;
         out->gain_feasible = cfg->gain_feasible != NULL ? cfg->gain_feasible[st->selected] : 1u;
+        out->ltr_estimate = RD_ZERO;
         return RD_ERR_INPUT;
     }
     decay = cfg->decay;
@@ -157,6 +186,7 @@ rd_status rd_step(rd_state *st, rd_real_t a_y_mps2, rd_real_t phi_rad, rd_output
         const rd_real_t *b = cfg->bd[i];
         rd_real_t x0 = st->x[i][0];
         rd_real_t x1 = st->x[i][1];
+        phi_dot_prior[i] = x1;
         /* (8) e = phi_measured - phi_model, the model predicted from samples < n. */
         rd_real_t e = phi_rad - x0;
         rd_real_t ep = cfg->error_power == 1u ? rd_abs(e) : e * e;
@@ -180,7 +210,29 @@ rd_status rd_step(rd_state *st, rd_real_t a_y_mps2, rd_real_t phi_rad, rd_output
 
     out->selected = next;
     out->cg_height_m = cfg->cg_height_m[next];
-    out->brake_force_n = rd_proportional_command(cfg, next, a_y_mps2, &on);
+    out->ltr_estimate = RD_ZERO;
+    if (cfg->gain != NULL && cfg->activation_law == RD_ACTIVATION_ROLL_LTR) {
+        /* The roll_ltr law: hysteresis on |ltr| and the minimum on-time (rd_config). */
+        rd_real_t ltr = rd_ltr_estimate(cfg, next, phi_rad, phi_dot_prior[next]);
+        rd_real_t al = rd_abs(ltr);
+        if (st->law_on == 0u) {
+            if (al >= cfg->ltr_on_level) {
+                st->law_on = 1u;
+                st->on_held = 0u;
+            }
+        } else if (al < cfg->ltr_off_level && st->on_held >= (uint32_t)cfg->min_on_samples) {
+            st->law_on = 0u;
+        }
+        if (st->law_on != 0u && st->on_held != UINT32_MAX) {
+            ++st->on_held;
+        }
+        out->ltr_estimate = ltr;
+        on = st->law_on;
+        /* u = GAIN_SIGN * gain[sel] * a_y while on; sign * gain is exact. */
+        out->brake_force_n = on != 0u ? (cfg->gain_sign * cfg->gain[next]) * a_y_mps2 : RD_ZERO;
+    } else {
+        out->brake_force_n = rd_proportional_command(cfg, next, a_y_mps2, &on);
+    }
     out->active = on;
     out->gain_feasible = cfg->gain_feasible != NULL ? cfg->gain_feasible[next] : 1u;
     return RD_OK;

@@ -3,7 +3,10 @@
  *
  * It runs, per sample, what rolldesign/estimator.py (`run_bank`, `switch_decision`) computes:
  * the MMST estimator bank (paper eq. (7)-(10)) with the tie tolerance, hysteresis and minimum
- * dwell of the spec, then the switched proportional differential-braking law (eq. (11), (13)).
+ * dwell of the spec, then the switched proportional differential-braking law (eq. (11)), on
+ * while |a_y| > threshold (eq. (13), RD_ACTIVATION_ACCEL_THRESHOLD) or while the roll-LTR law
+ * with hysteresis and minimum on-time is on (RD_ACTIVATION_ROLL_LTR; it needs no sensor beyond
+ * a_y and phi: the roll rate is the selected bank model's estimate).
  * A second entry point computes the speed-scheduled sliding-mode command (LMI paper eq. (8)-(10)).
  *
  * Properties: C99 (also compiles as C++), no malloc, no recursion, no global mutable state (the
@@ -67,6 +70,10 @@ typedef enum rd_status {
     RD_ERR_INDEX = 6            /* a model index out of range */
 } rd_status;
 
+/* Activation laws (PREFIX_ACTIVATION_LAW). */
+#define RD_ACTIVATION_ACCEL_THRESHOLD 0u
+#define RD_ACTIVATION_ROLL_LTR 1u
+
 /* Everything rd_step needs, pointing at a generated header's tables (lives in flash). Build it
  * with RD_CONFIG / RD_CONFIG_NO_GAINS; the member order is part of the API. */
 typedef struct rd_config {
@@ -90,6 +97,19 @@ typedef struct rd_config {
     const unsigned char *gain_feasible; /* [n_models] or NULL */
     rd_real_t gain_sign;                /* PREFIX_GAIN_SIGN: +1 or -1 */
     rd_real_t activation_threshold_mps2;
+    /* When the law is on: RD_ACTIVATION_ACCEL_THRESHOLD (|a_y| > activation_threshold_mps2) or
+     * RD_ACTIVATION_ROLL_LTR: per sample, with phi_dot = x[sel][1] before this sample's advance,
+     *   ltr = (-2 * (roll_damping[sel] * phi_dot + roll_stiffness[sel] * phi)) / ltr_mgt_n   (6)
+     *   off and |ltr| >= ltr_on_level                                -> on, on_held = 0
+     *   on and |ltr| < ltr_off_level and on_held >= min_on_samples    -> off
+     *   on: on_held += 1 (the law stays on for at least min_on_samples samples). */
+    unsigned int activation_law;
+    const rd_real_t *roll_stiffness;    /* [n_models], N m/rad (roll_ltr) */
+    const rd_real_t *roll_damping;      /* [n_models], N m s/rad (roll_ltr) */
+    rd_real_t ltr_on_level;
+    rd_real_t ltr_off_level;
+    unsigned int min_on_samples;
+    rd_real_t ltr_mgt_n;                /* m g T, N m (roll_ltr) */
 } rd_config;
 
 /* The estimator state, owned by the caller (static, stack or a struct of its own). All members
@@ -101,6 +121,8 @@ typedef struct rd_state {
     rd_real_t cost_j[RD_MAX_MODELS];    /* J_i of the last sample */
     unsigned int selected;              /* the model in force */
     uint32_t held;                      /* samples since the last switch (saturates at 2^32-1) */
+    uint32_t on_held;                   /* roll_ltr: samples the law has been on (saturates) */
+    unsigned char law_on;               /* roll_ltr: the law is on */
 } rd_state;
 
 /* The result of one sample. */
@@ -108,29 +130,40 @@ typedef struct rd_output {
     unsigned int selected;              /* bank model in force after this sample's decision */
     rd_real_t cg_height_m;              /* its CG height, m */
     rd_real_t brake_force_n;            /* u, N: > 0 brakes the right wheels, < 0 the left */
-    unsigned char active;               /* 1 when |a_y| > threshold and the header has gains */
+    unsigned char active;               /* 1 when the law is on (|a_y| > threshold, or roll_ltr on)
+                                         * and the header has gains */
     unsigned char switched;             /* 1 when the selection changed at this sample */
     unsigned char gain_feasible;        /* the header's gain_feasible[selected] (1 without table) */
+    rd_real_t ltr_estimate;             /* roll_ltr: this sample's ltr (6); 0 for accel_threshold */
 } rd_output;
 
 /* Validate cfg (schema version, 1 <= n_models <= RD_MAX_MODELS, initial_model < n_models,
  * error_power 1 or 2, Ts > 0, alpha, beta, tie_tolerance, hysteresis >= 0, 0 <= decay <= 1,
- * tables non-NULL; with gains: gain_sign +-1, threshold >= 0) and reset the state. On an error
- * the state is left untouched. */
+ * tables non-NULL; with gains: gain_sign +-1, threshold >= 0, a known activation law; roll_ltr:
+ * roll tables non-NULL, 0 <= off level <= on level, m g T > 0, all finite) and reset the state.
+ * On an error the state is left untouched. */
 rd_status rd_init(rd_state *st, const rd_config *cfg);
 
-/* Back to straight driving: zero model states and costs, select cfg->initial_model. */
+/* Back to straight driving: zero model states and costs, select cfg->initial_model, roll_ltr
+ * law off. */
 void rd_reset(rd_state *st);
 
 /* One sample (call every cfg->sample_time_s): a_y measured lateral acceleration (m/s^2, > 0 in
  * a left turn), phi measured roll angle (rad, > 0 outward in a left turn). Order, as
  * estimator.run_bank: errors against the models' predictions, costs (9), switching (10), then
- * every model advances with a_y; then the proportional command with the selected gain.
+ * every model advances with a_y; then the activation law (roll_ltr: from phi and the selected
+ * model's roll-rate estimate) and the proportional command with the selected gain.
  * A non-finite input returns RD_ERR_INPUT, leaves the state untouched and outputs u = 0 with
  * the model in force. */
 rd_status rd_step(rd_state *st, rd_real_t a_y_mps2, rd_real_t phi_rad, rd_output *out);
 
-/* The proportional law alone: u = gain_sign * gain[model] * a_y if |a_y| > threshold, else 0.
+/* The roll_ltr estimate (6) alone: (-2 * (roll_damping[model] * phi_dot + roll_stiffness[model] *
+ * phi)) / ltr_mgt_n. Returns 0 for a config without the roll tables or a model out of range. */
+rd_real_t rd_ltr_estimate(const rd_config *cfg, unsigned int model, rd_real_t phi_rad,
+                          rd_real_t phi_dot_radps);
+
+/* The threshold law alone (accel_threshold): u = gain_sign * gain[model] * a_y if |a_y| >
+ * threshold, else 0.
  * Returns 0 for a config without gains or a model out of range; *active (may be NULL) is set
  * to 1 when the law is active. */
 rd_real_t rd_proportional_command(const rd_config *cfg, unsigned int model, rd_real_t a_y_mps2,
@@ -206,13 +239,19 @@ rd_status rd_sliding_command(const rd_sliding_config *sc, unsigned int model, rd
 #define RD_CONFIG_(p, P)                                                                     \
     {                                                                                        \
         RD_CONFIG_BANK_(p, P), p##_gain, p##_gain_feasible, (rd_real_t)(P##_GAIN_SIGN),      \
-            P##_ACTIVATION_THRESHOLD_MPS2                                                    \
+            P##_ACTIVATION_THRESHOLD_MPS2, (unsigned int)(P##_ACTIVATION_LAW),               \
+            p##_bank_roll_stiffness, p##_bank_roll_damping, P##_LTR_ON_LEVEL,                \
+            P##_LTR_OFF_LEVEL, (unsigned int)(P##_MIN_ON_SAMPLES), P##_LTR_MGT_N             \
     }
 
 /* The same for a header without gains (PREFIX_HAS_GAINS 0): estimator only, u = 0. */
 #define RD_CONFIG_NO_GAINS(p, P) RD_CONFIG_NO_GAINS_(p, P)
 #define RD_CONFIG_NO_GAINS_(p, P)                                                            \
-    { RD_CONFIG_BANK_(p, P), NULL, NULL, (rd_real_t)1, (rd_real_t)0 }
+    {                                                                                        \
+        RD_CONFIG_BANK_(p, P), NULL, NULL, (rd_real_t)1, (rd_real_t)0,                       \
+            RD_ACTIVATION_ACCEL_THRESHOLD, NULL, NULL, (rd_real_t)0, (rd_real_t)0, 0u,       \
+            (rd_real_t)0                                                                     \
+    }
 
 /* Initializers for rd_sliding_config from a header with PREFIX_HAS_SLIDING_MODE 1 (the
  * gain-scheduled table) and PREFIX_SM_HAS_ROBUST 1 (the robust one). Names they read:

@@ -713,3 +713,186 @@ def test_examples_build_against_the_committed_headers(tmp_path):
                   "static const rd_sliding_config b = RD_SLIDING_CONFIG_ROBUST(lmi_bus, LMI_BUS);\n"
                   "int main(void) { return (int)rd_sliding_check(&a) * 10 + (int)rd_sliding_check(&b); }\n")
     run([_compile_host(cc, tmp_path / "sm", [tu, RUNTIME_C], inc)])
+
+
+# --------------------------------------------------------------------------- roll_ltr activation
+ROLL_SHIM = r"""
+#include "{name}.h"
+#include "rolldesign_runtime.h"
+#include <stddef.h>
+
+static const rd_config cfg = RD_CONFIG({name}, {P});
+
+/* A whole record: selection, brake force, active and the LTR estimate of every sample. */
+int roll_run(size_t n, const double *ay, const double *phi, int *sel, double *u, int *active,
+             double *ltr)
+{{
+    size_t k;
+    rd_state st;
+    int s = (int)rd_init(&st, &cfg);
+    if (s != 0) return s;
+    for (k = 0; k < n; ++k) {{
+        rd_output o;
+        s = (int)rd_step(&st, (rd_real_t)ay[k], (rd_real_t)phi[k], &o);
+        if (s != 0) return s;
+        sel[k] = (int)o.selected;
+        u[k] = (double)o.brake_force_n;
+        active[k] = (int)o.active;
+        ltr[k] = (double)o.ltr_estimate;
+    }}
+    return 0;
+}}
+
+/* A non-finite sample in the middle of a held-on phase: status, u, and the law's state. */
+int roll_fault(double ay, double phi, double *u, unsigned int *on_before, unsigned int *on_after,
+               unsigned int *held_before, unsigned int *held_after, int *status)
+{{
+    rd_state st;
+    rd_output o;
+    int k;
+    if (rd_init(&st, &cfg) != RD_OK) return -1;
+    st.law_on = 1u; /* as if switched on: the fault must not move it */
+    for (k = 0; k < 5; ++k) rd_step(&st, (rd_real_t)0.5, (rd_real_t)0, &o);
+    *on_before = st.law_on;
+    *held_before = (unsigned int)st.on_held;
+    *status = (int)rd_step(&st, (rd_real_t)ay, (rd_real_t)phi, &o);
+    *u = (double)o.brake_force_n;
+    *on_after = st.law_on;
+    *held_after = (unsigned int)st.on_held;
+    return 0;
+}}
+
+/* rd_init of the config with one roll_ltr member changed: 0 on, 1 off, 2 m g T, 3 law, 4 tables. */
+int roll_init_with(int which, double value)
+{{
+    rd_config c = cfg;
+    rd_state st;
+    if (which == 0) c.ltr_on_level = (rd_real_t)value;
+    if (which == 1) c.ltr_off_level = (rd_real_t)value;
+    if (which == 2) c.ltr_mgt_n = (rd_real_t)value;
+    if (which == 3) c.activation_law = (unsigned int)value;
+    if (which == 4) c.roll_damping = NULL;
+    return (int)rd_init(&st, &c);
+}}
+"""
+
+
+def _roll_design(levels: dict, name: str):
+    d = spec_dict("mmst_table2")
+    d["name"] = name
+    d["controller"]["activation"] = {"law": "roll_ltr", **levels}
+    return make_design(d, gains=bundled_design("mmst_table2").gains)
+
+
+def _roll_lib(des, out: Path):
+    import ctypes
+
+    header = write_header(des, out)
+    name = header.stem
+    shim = out / f"roll_shim_{name}.c"
+    shim.write_text(ROLL_SHIM.format(name=name, P=name.upper()))
+    so = out / f"libroll_{name}.so"
+    run([require_tool("gcc"), *WARN, "-O2", "-fPIC", "-shared", f"-I{RUNTIME}", f"-I{header.parent}", shim,
+         RUNTIME_C, "-o", so])
+    return ctypes.CDLL(str(so)), header
+
+
+def _roll_c_run(lib, ay, phi):
+    import ctypes
+
+    n = len(ay)
+    dp, ip = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
+    ay = np.ascontiguousarray(ay, dtype=np.float64)
+    phi = np.ascontiguousarray(phi, dtype=np.float64)
+    out = {"selected": np.zeros(n, np.int32), "u": np.zeros(n), "active": np.zeros(n, np.int32), "ltr": np.zeros(n)}
+    lib.roll_run.argtypes = [ctypes.c_size_t, dp, dp, ip, dp, ip, dp]
+    rc = lib.roll_run(n, ay.ctypes.data_as(dp), phi.ctypes.data_as(dp), out["selected"].ctypes.data_as(ip),
+                      out["u"].ctypes.data_as(dp), out["active"].ctypes.data_as(ip), out["ltr"].ctypes.data_as(dp))
+    assert rc == 0
+    return out
+
+
+def _roll_python(des, ay, phi, dtype):
+    """The float32 (or float64) Python emulation: BankRunner + controllers.RollLtrActivation, with
+    the selected model's roll rate before this sample's advance, and the header's gain."""
+    from rolldesign.controllers import RollLtrActivation, ltr_weight_n
+
+    act = des.spec.controller.activation
+    pts = [m.point.params for m in des.bank.models]
+    law = RollLtrActivation(k=[p.k for p in pts], c=[p.c for p in pts], mgt=ltr_weight_n(des.vehicle),
+                            on_level=act.on_level, off_level=act.off_level,
+                            min_on=act.min_on_samples(des.bank.sample_time_s), dtype=dtype)
+    runner = BankRunner(des.bank, dtype=dtype)
+    gain = gain_table(des, dtype)
+    rec = {"selected": [], "u": [], "active": [], "ltr": []}
+    for a, p in zip(ay, phi):
+        a32, p32 = dtype(np.float32(a)), dtype(np.float32(p))  # the firmware's reads
+        pd = runner.x[:, 1].copy()
+        sel = runner.step(a32, p32)
+        on, ltr = law.step(sel, p32, pd[sel])
+        for k, v in zip(rec, (sel, gain[sel] * a32 if on else dtype(0.0), int(on), ltr)):
+            rec[k].append(v)
+    return {k: np.array(v) for k, v in rec.items()}
+
+
+@pytest.mark.parametrize("levels", [
+    dict(on_level=0.6, off_level=0.4, min_on_time_s=0.2),
+    dict(on_level=0.35, off_level=0.35, min_on_time_s=0.0),
+    dict(on_level=0.5, off_level=0.1, min_on_time_s=0.05),
+], ids=["default", "no_hysteresis", "wide"])
+def test_roll_ltr_c_runtime_equals_python_float32(levels, tmp_path):
+    """The roll_ltr law in C against the float32 Python emulation, bit for bit: selection, LTR
+    estimate, on/off sequence and brake force, on noisy elk traces (one with a roll bias)."""
+    des = _roll_design(levels, "roll_v")
+    lib, header = _roll_lib(des, tmp_path)
+    text = header.read_text()
+    assert "#define ROLL_V_ACTIVATION_LAW 1" in text
+    assert f"#define ROLL_V_MIN_ON_SAMPLES {des.spec.controller.activation.min_on_samples(des.bank.sample_time_s)}" in text
+    switched = 0
+    for key in ("h0.62_noise", "h0.85_noise_bias", "h0.90_soft_25mps"):
+        ay, phi = _trace(key)
+        c = _roll_c_run(lib, ay, phi)
+        ref = _roll_python(des, ay, phi, np.float32)
+        np.testing.assert_array_equal(c["selected"], ref["selected"])
+        np.testing.assert_array_equal(c["ltr"], ref["ltr"].astype(np.float64))
+        np.testing.assert_array_equal(c["active"], ref["active"])
+        np.testing.assert_array_equal(c["u"], ref["u"].astype(np.float64))
+        on = c["active"].astype(bool)
+        switched += int(np.count_nonzero(np.diff(c["active"])))
+        assert on.any() and not on.all()
+        # The law is not the threshold law: it brakes below the threshold somewhere, and its
+        # switch-on samples are exactly where |LTR_hat| reached the on level.
+        thr = des.spec.controller.activation_threshold_mps2
+        assert np.any(on & (np.abs(ay) <= thr))
+        ups = np.nonzero(np.diff(on.astype(int)) == 1)[0] + 1
+        assert np.all(np.abs(ref["ltr"][ups]) >= np.float32(levels["on_level"]))
+        # float64 emulation: the same LTR to float32 rounding where it selects the same model
+        # (selection timing may differ by a sample at near-ties of the costs)
+        r64 = _roll_python(des, ay, phi, np.float64)
+        same = r64["selected"] == c["selected"]
+        assert np.mean(same) > 0.95 and np.max(np.abs(r64["ltr"] - c["ltr"])[same]) < 1e-4  # bank-state drift
+    assert switched >= 4
+
+
+def test_roll_ltr_faults_and_config_checks(tmp_path):
+    """A non-finite input: RD_ERR_INPUT, u = 0, the law's state untouched. rd_init refuses
+    off > on, a non-finite level, m g T <= 0, an unknown law and missing roll tables."""
+    import ctypes
+
+    des = _roll_design(dict(on_level=0.6, off_level=0.4, min_on_time_s=0.2), "roll_f")
+    lib, _ = _roll_lib(des, tmp_path)
+    u = ctypes.c_double()
+    ob, oa, hb, ha, st = (ctypes.c_uint(), ctypes.c_uint(), ctypes.c_uint(), ctypes.c_uint(), ctypes.c_int())
+    for bad in ((float("nan"), 0.0), (1.0, float("inf"))):
+        assert lib.roll_fault(ctypes.c_double(bad[0]), ctypes.c_double(bad[1]), ctypes.byref(u), ctypes.byref(ob),
+                              ctypes.byref(oa), ctypes.byref(hb), ctypes.byref(ha), ctypes.byref(st)) == 0
+        assert st.value == 5 and u.value == 0.0  # RD_ERR_INPUT
+        assert (ob.value, hb.value) == (oa.value, ha.value) == (1, 5)
+    lib.roll_init_with.argtypes = [ctypes.c_int, ctypes.c_double]
+    assert lib.roll_init_with(9, 0.0) == 0
+    assert lib.roll_init_with(1, 0.7) == 4  # off above on
+    assert lib.roll_init_with(1, -0.1) == 4
+    assert lib.roll_init_with(0, float("nan")) == 4
+    assert lib.roll_init_with(2, 0.0) == 4
+    assert lib.roll_init_with(3, 2.0) == 4
+    assert lib.roll_init_with(4, 0.0) == 1  # RD_ERR_NULL

@@ -85,9 +85,20 @@ def _gains_context(d: Design, nm: Naming, scalar: str) -> dict | None:
                 ),
             }
         )
+    act = d.spec.controller.activation
+    roll = act.law == "roll_ltr"
+    from ..controllers import ltr_weight_n
+
     return {
         "rows": rows,
         "criterion": g.criterion,
+        "law": act.law,
+        "law_code": 1 if roll else 0,
+        # roll_ltr constants (0 for the threshold law, which does not read them)
+        "on_level": c_float(act.on_level if roll else 0.0, scalar),
+        "off_level": c_float(act.off_level if roll else 0.0, scalar),
+        "min_on_samples": act.min_on_samples(d.bank.sample_time_s) if roll else 0,
+        "mgt": c_float(ltr_weight_n(d.vehicle), scalar),
         "threshold": c_float(g.activation_threshold_mps2, scalar),
         "sign": "1" if sgn > 0 else "-1",
         "all_feasible": all(e.feasible for e in g.entries),

@@ -58,7 +58,8 @@ def _meta(d: Design) -> dict[str, Any]:
             "brake_force": "u > 0 brakes the right wheels; B_u = [0, -T/(2 Jzz), 0, 0]",
             "gain_sign": s.controller.gain_sign,
             "control_law": (
-                "u = K a_y while |a_y| > activation threshold, else 0 (physical K >= 0); "
+                "u = K a_y while the activation law is on (gains.activation: accel_threshold, |a_y| > "
+                "activation threshold; or roll_ltr), else 0 (physical K >= 0); "
                 "with gain_sign 'paper' the tables hold -K and u = -K_table a_y"
             ),
             "grid_order": "index = (i_h * q + i_k) * d + i_c (h slowest, c fastest)",
@@ -151,8 +152,25 @@ def _gains(d: Design) -> dict[str, Any]:
                 "bisection_steps": int(e.bisection_steps),
             }
         )
+    act = d.spec.controller.activation
+    roll = act.law == "roll_ltr"
+    from ..controllers import ltr_weight_n
+
+    activation: dict[str, Any] = {"law": act.law}
+    if roll:
+        activation.update({
+            "rule": ("ltr = -2 (c[sel] phi_dot + k[sel] phi) / (m g T), phi measured, phi_dot = x_sel[1] predicted "
+                     "from the samples before; on when |ltr| >= on_level; off when |ltr| < off_level and on for "
+                     ">= min_on_samples samples"),
+            "on_level": _num(act.on_level),
+            "off_level": _num(act.off_level),
+            "min_on_time_s": _num(act.min_on_time_s),
+            "min_on_samples": int(act.min_on_samples(d.bank.sample_time_s)),
+            "ltr_mgt_n": _num(ltr_weight_n(d.vehicle)),
+        })
     return {
         "criterion": g.criterion,
+        "activation": activation,
         "activation_threshold_mps2": _num(g.activation_threshold_mps2),
         "ltr_limit": _num(d.spec.limits.ltr_limit),
         "max_brake_force_n": None if d.spec.controller.max_brake_force_n is None else _num(d.spec.controller.max_brake_force_n),
