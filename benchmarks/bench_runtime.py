@@ -343,9 +343,9 @@ def report(res: dict) -> str:
         f"| complete image: runtime + `mmst_table2` + `examples/firmware_main.c` (newlib nano, nosys, "
         f"startup code included) | 8 | {it + idt} | {idt + ib} |",
         "",
-        f"A vehicle costs {per_b:.0f} bytes of flash per bank model (Ad 16, Bd 8, CG height 4, gain 4, "
-        f"feasible 1) plus {fix_b:.0f} bytes (its `rd_config` and alignment); the roll stiffness and damping "
-        "tables are not referenced and the compiler drops them.",
+        f"A vehicle costs {per_b:.0f} bytes of flash per bank model (Ad 16, Bd 8, CG height 4, roll stiffness 4 "
+        f"and damping 4 (the `roll_ltr` activation law's LTR estimate), gain 4, feasible 1) plus {fix_b:.0f} bytes "
+        "(its `rd_config` and alignment).",
         "",
         "**Instructions per `rd_step` on the host** (valgrind `--tool=callgrind --toggle-collect=rd_step`, "
         "gcc -O2, x86-64, 4 s elk test at 1 kHz with noise):",

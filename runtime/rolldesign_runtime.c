@@ -90,6 +90,16 @@ void rd_reset(rd_state *st)
     st->law_on = 0u;
 }
 
+/* (6) LTR = -2 (c phi_dot + k phi) / (m g T); -2 * () is exact. Inlined into rd_step (its hot
+ * path makes no call: docs/firmware.md's cycle estimate), checked once by the public function. */
+static inline rd_real_t ltr_estimate_(const rd_config *cfg, unsigned int model, rd_real_t phi_rad,
+                                      rd_real_t phi_dot_radps)
+{
+    return (-((rd_real_t)2 * (cfg->roll_damping[model] * phi_dot_radps +
+                              cfg->roll_stiffness[model] * phi_rad))) /
+           cfg->ltr_mgt_n;
+}
+
 rd_real_t rd_ltr_estimate(const rd_config *cfg, unsigned int model, rd_real_t phi_rad,
                           rd_real_t phi_dot_radps)
 {
@@ -97,10 +107,7 @@ rd_real_t rd_ltr_estimate(const rd_config *cfg, unsigned int model, rd_real_t ph
         model >= cfg->n_models) {
         return RD_ZERO;
     }
-    /* (6) LTR = -2 (c phi_dot + k phi) / (m g T); -2 * () is exact. */
-    return (-((rd_real_t)2 * (cfg->roll_damping[model] * phi_dot_radps +
-                              cfg->roll_stiffness[model] * phi_rad))) /
-           cfg->ltr_mgt_n;
+    return ltr_estimate_(cfg, model, phi_rad, phi_dot_radps);
 }
 
 rd_real_t rd_proportional_command(const rd_config *cfg, unsigned int model, rd_real_t a_y_mps2,
@@ -213,7 +220,8 @@ rd_status rd_step(rd_state *st, rd_real_t a_y_mps2, rd_real_t phi_rad, rd_output
     out->ltr_estimate = RD_ZERO;
     if (cfg->gain != NULL && cfg->activation_law == RD_ACTIVATION_ROLL_LTR) {
         /* The roll_ltr law: hysteresis on |ltr| and the minimum on-time (rd_config). */
-        rd_real_t ltr = rd_ltr_estimate(cfg, next, phi_rad, phi_dot_prior[next]);
+        /* (rd_init checked the roll tables; next < n_models) */
+        rd_real_t ltr = ltr_estimate_(cfg, next, phi_rad, phi_dot_prior[next]);
         rd_real_t al = rd_abs(ltr);
         if (st->law_on == 0u) {
             if (al >= cfg->ltr_on_level) {

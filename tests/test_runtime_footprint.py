@@ -27,11 +27,13 @@ def test_bench_runtime_measures_footprint_and_cost(bench):
     assert data == 0 and bss == 0 and 0 < text < 8192
     sizes = res["sizes"]
     flash = {n: t + d for (n, t, d, _) in sizes.values()}
-    # Float tables with gains: Ad 16 + Bd 8 + CG 4 + gain 4 + feasible 1 bytes per model.
-    assert flash[64] - flash[8] == 33 * 56
+    # Float tables with gains: Ad 16 + Bd 8 + CG 4 + k 4 + c 4 (the roll_ltr law's LTR estimate)
+    # + gain 4 + feasible 1 bytes per model.
+    assert flash[64] - flash[8] == 41 * 56
     assert all(b == 0 for (_, _, _, b) in sizes.values())  # tables are const: flash only
-    # rd_state: x (8) + I (4) + J (4) per model, plus cfg pointer, selected, held (32-bit target).
-    assert res["state"] == {cap: 16 * cap + 12 for cap in (8, 32, 64)}
+    # rd_state: x (8) + I (4) + J (4) per model, plus cfg pointer, selected, held, and the
+    # activation law's on flag and on-sample counter (32-bit target).
+    assert res["state"] == {cap: 16 * cap + 20 for cap in (8, 32, 64)}
     ir = [res["cg"][n] for n in bench.BANK_SIZES]
     assert ir == sorted(ir) and 10 < res["ir_per_model"] < 200
     c = res["cycles"]
