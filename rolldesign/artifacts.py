@@ -20,6 +20,11 @@ How (Linux; the choice and the alternatives)
    fsync it; then swap it with ``OUT/N`` in one ``renameat2(RENAME_EXCHANGE)``: that single
    syscall is the switch from the old pair to the new pair. The old directory, now named
    ``.N.new-<random>``, is emptied and removed.
+   A run of several units stages every unit (the mkdir, links and fsyncs: what can fail) before
+   it swaps the first, so a failure while staging changes no unit; if a swap still fails, the
+   units already swapped are swapped back (one more exchange each), and only if that fails too
+   does the error list which units are new and which old (issue 16). A SIGINT handler can ask
+   ``defer_interrupt`` to hold Ctrl-C from the first swap to the last.
 
 Why a swapped directory and not the alternatives: two ``rename`` calls (header, then JSON) are
 each atomic, but a kill between them leaves a new header beside an old JSON; a manifest naming
@@ -58,12 +63,14 @@ earlier then fails with an error, leaving a complete pair).
 
 from __future__ import annotations
 
+import contextlib
 import difflib
 import errno
 import functools
 import os
 import re
 import secrets
+import signal
 import stat
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -88,6 +95,45 @@ def _checkpoint(event: str, name: str) -> None:
     data is written, nothing named yet), ``commit`` (unit ``name`` enters its named window),
     ``swap`` (inside the window, before the exchange), ``committed`` (the window is closed).
     """
+
+
+# --------------------------------------------------------------------------- Ctrl-C
+# A SIGINT handler (the CLI's) must not stop a multi-unit write between its first and last swap:
+# that would leave some units new and some old. ``defer_interrupt`` tells it whether a write is
+# there; if so the signal is raised again as soon as the last swap is done (issue 16).
+_swapping = False
+_deferred = False
+_committed: list[Path] = []  # the unit paths this process has committed, in order
+
+
+def defer_interrupt() -> bool:
+    """For a SIGINT handler: True if a write is between its first and last swap; the signal is
+    then delivered again (``signal.raise_signal``) when the swaps are done, and the handler
+    should return at once."""
+    global _deferred
+    if _swapping:
+        _deferred = True
+        return True
+    return False
+
+
+def committed_units() -> tuple[Path, ...]:
+    """Every unit (``OUT/N``, or a single file) this process has committed, in order: what an
+    interrupted run can say it wrote."""
+    return tuple(_committed)
+
+
+@contextlib.contextmanager
+def _swap_phase():
+    global _swapping, _deferred
+    _swapping = True
+    try:
+        yield
+    finally:
+        _swapping = False
+        if _deferred:
+            _deferred = False
+            signal.raise_signal(signal.SIGINT)
 
 
 # --------------------------------------------------------------------------- planning
@@ -245,8 +291,16 @@ def _empty_and_remove(name: str, dir_fd: int) -> None:
     """Remove directory ``name`` of ``dir_fd`` and its files, following no symlink."""
     fd = os.open(name, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW | os.O_CLOEXEC, dir_fd=dir_fd)
     try:
-        for entry in os.listdir(fd):
-            os.unlink(entry, dir_fd=fd)  # only files and symlinks: units never hold directories
+        try:
+            for entry in os.listdir(fd):
+                os.unlink(entry, dir_fd=fd)  # only files and symlinks: units never hold directories
+        except PermissionError:
+            # A read-only unit directory (mode 0555) keeps its mode through the swap, so the old
+            # pair swapped out of it sits in a read-only directory: make it writable (it is ours:
+            # _prepare checked) rather than leave one more .N.new-* behind per run (issue 16).
+            os.chmod(fd, stat.S_IMODE(os.fstat(fd).st_mode) | stat.S_IRWXU)
+            for entry in os.listdir(fd):
+                os.unlink(entry, dir_fd=fd)
     finally:
         os.close(fd)
     os.rmdir(name, dir_fd=dir_fd)
@@ -314,6 +368,12 @@ def _prepare(dfd: int, unit: _Unit, out_dir: Path) -> None:
             raise SpecError(f"cannot write {where}/: {where} exists and is not a directory")
         if not unit.is_dir and stat.S_ISDIR(st.st_mode):
             raise SpecError(f"cannot write {where}: it is a directory")
+        if unit.is_dir and not os.access(unit.name, os.W_OK, dir_fd=dfd) and st.st_uid != os.geteuid():
+            # The swap would work (same parent), but the old pair could then not be removed
+            # from the swapped-out directory: refuse now rather than leave it behind every run.
+            raise SpecError(f"cannot write {where}/: it is read-only (mode {stat.S_IMODE(st.st_mode):04o}) and "
+                            "not yours, so the previous files could not be removed after the swap; make it "
+                            "writable or remove it")
         if unit.is_dir:
             unit.old_fd = os.open(unit.name, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW | os.O_CLOEXEC, dir_fd=dfd)
             unit.old_mode = stat.S_IMODE(st.st_mode)
@@ -335,22 +395,25 @@ def _prepare(dfd: int, unit: _Unit, out_dir: Path) -> None:
     unit.keep += [name for name in old if name not in wanted]  # a user's own files stay
 
 
-def _commit(dfd: int, unit: _Unit) -> None:
-    """Publish a prepared unit (the named window of the module docstring)."""
+@dataclass
+class _Staged:
+    """A prepared unit given a hidden name, ready to be swapped in (``stage``), and after the swap
+    how (``how``) and which hidden name holds what it replaced (``garbage``, "" if nothing)."""
+
+    unit: _Unit
+    stage: str
+    how: str = ""  # "" (not swapped), "rename" (nothing was there), "exchange", "fallback"
+    garbage: str = ""
+
+
+def _stage(dfd: int, unit: _Unit) -> _Staged:
+    """Name a prepared unit's new content under a hidden name of OUT (the named window opens)."""
     _checkpoint("commit", unit.name)
     if not unit.is_dir:
         (f,) = unit.changed
         tmp = _fresh(unit.name, "tmp")
         _materialize(f, tmp, dfd)
-        try:
-            _checkpoint("swap", unit.name)
-            os.rename(tmp, unit.name, src_dir_fd=dfd, dst_dir_fd=dfd)
-        except BaseException:
-            os.unlink(tmp, dir_fd=dfd)
-            raise
-        _fsync_fd(dfd)
-        _checkpoint("committed", unit.name)
-        return
+        return _Staged(unit, tmp)
     stage = _fresh(unit.name, "new")
     os.mkdir(stage, 0o777, dir_fd=dfd)  # the umask applies, as for a directory made by mkdir(1)
     try:
@@ -365,32 +428,124 @@ def _commit(dfd: int, unit: _Unit) -> None:
             _fsync_fd(sfd)
         finally:
             os.close(sfd)
-        _checkpoint("swap", unit.name)
-        if unit.old_fd is None:
-            os.rename(stage, unit.name, src_dir_fd=dfd, dst_dir_fd=dfd)
-            stage = ""
-        elif not _exchange(dfd, stage, unit.name):  # (after an exchange, `stage` names the old pair)
-            old = _fresh(unit.name, "old")
-            os.rename(unit.name, old, src_dir_fd=dfd, dst_dir_fd=dfd)
-            try:
-                os.rename(stage, unit.name, src_dir_fd=dfd, dst_dir_fd=dfd)
-            except BaseException:
-                os.rename(old, unit.name, src_dir_fd=dfd, dst_dir_fd=dfd)
-                raise
-            stage = old
     except BaseException:
-        try:  # not swapped: the staging directory holds (part of) the new pair; drop it
-            _empty_and_remove(stage, dfd)
-        except OSError:
-            pass  # the next write removes it
+        _discard(dfd, stage)
         raise
-    if stage:
-        try:  # the old pair, now garbage
-            _empty_and_remove(stage, dfd)
-        except OSError:
-            pass  # the new pair is in place; the next write removes the old one
-    _checkpoint("committed", unit.name)
+    return _Staged(unit, stage)
+
+
+def _discard(dfd: int, name: str) -> None:
+    """Remove a hidden entry of this run (a staging directory or file); the next write removes
+    it if this fails."""
+    try:
+        st = _lstat(name, dfd)
+        if st is not None and stat.S_ISDIR(st.st_mode):
+            _empty_and_remove(name, dfd)
+        elif st is not None:
+            os.unlink(name, dir_fd=dfd)
+    except OSError:
+        pass
+
+
+def _swap(dfd: int, st: _Staged) -> None:
+    """Put a staged unit in place: the one syscall that switches its old content for the new."""
+    unit = st.unit
+    _checkpoint("swap", unit.name)
+    if not unit.is_dir or unit.old_fd is None:
+        os.rename(st.stage, unit.name, src_dir_fd=dfd, dst_dir_fd=dfd)
+        st.how = "rename"
+    elif _exchange(dfd, st.stage, unit.name):  # (after an exchange, `stage` names the old pair)
+        st.how, st.garbage = "exchange", st.stage
+    else:
+        old = _fresh(unit.name, "old")
+        os.rename(unit.name, old, src_dir_fd=dfd, dst_dir_fd=dfd)
+        try:
+            os.rename(st.stage, unit.name, src_dir_fd=dfd, dst_dir_fd=dfd)
+        except BaseException:
+            os.rename(old, unit.name, src_dir_fd=dfd, dst_dir_fd=dfd)
+            raise
+        st.how, st.garbage = "fallback", old
+
+
+def _unswap(dfd: int, st: _Staged) -> bool:
+    """Undo ``_swap`` (another unit of the run failed): the old content back in place, the new
+    one under a hidden name (``st.stage``). False where it cannot be undone: a single file
+    renamed over its old version, which no longer exists."""
+    unit = st.unit
+    if st.how == "exchange":
+        if not _exchange(dfd, st.stage, unit.name):  # pragma: no cover - it exchanged a moment ago
+            return False
+    elif st.how == "fallback":
+        os.rename(unit.name, st.stage, src_dir_fd=dfd, dst_dir_fd=dfd)
+        os.rename(st.garbage, unit.name, src_dir_fd=dfd, dst_dir_fd=dfd)
+    elif unit.is_dir and unit.old_fd is None:  # a new unit: take it away again
+        os.rename(unit.name, st.stage, src_dir_fd=dfd, dst_dir_fd=dfd)
+    else:
+        return False
+    st.how, st.garbage = "", ""
+    return True
+
+
+def _finish(dfd: int, st: _Staged) -> None:
+    """Remove what the swap replaced (the window closes)."""
+    if st.garbage:
+        _discard(dfd, st.garbage)  # (the new pair is in place; on failure the next write removes it)
+    _checkpoint("committed", st.unit.name)
     _fsync_fd(dfd)  # the swap (and the removal) made durable, outside the window
+
+
+def _commit_all(dfd: int, units: list[_Unit], out_dir: Path) -> None:
+    """Publish every prepared unit, all or nothing (issue 16).
+
+    Every unit is first staged under a hidden name (the failure-prone part: directories, links,
+    fsyncs), and only then swapped in, one syscall per unit. A failure while staging removes the
+    stages: no unit changed. A failure of a swap swaps the units already swapped back (one more
+    exchange each), so again no unit changed; only where that is impossible (a single file
+    renamed over its old version) or fails too, the error says which units are new and which old.
+    """
+    staged: list[_Staged] = []
+    try:
+        for unit in units:
+            staged.append(_stage(dfd, unit))
+    except BaseException:
+        for st in staged:
+            _discard(dfd, st.stage)
+        raise
+    # Directory units first: a swapped directory can be swapped back, a renamed file cannot.
+    order = sorted(staged, key=lambda st: not st.unit.is_dir)
+    done: list[_Staged] = []
+    with _swap_phase():
+        try:
+            for st in order:
+                _swap(dfd, st)
+                done.append(st)
+        except BaseException as exc:
+            _undo(dfd, staged, done, exc, out_dir)
+            raise
+        for st in order:
+            _finish(dfd, st)
+        _committed.extend(out_dir / st.unit.name for st in order)
+
+
+def _undo(dfd: int, staged: list[_Staged], done: list[_Staged], exc: BaseException, out_dir: Path) -> None:
+    """A swap failed: swap back the units already swapped, drop every stage."""
+    stuck = []
+    for st in reversed(done):
+        try:
+            if not _unswap(dfd, st):
+                stuck.append(st.unit.name)
+        except OSError:
+            stuck.append(st.unit.name)
+    for st in staged:
+        if st.unit.name not in stuck:
+            _discard(dfd, st.stage)
+    if stuck and isinstance(exc, OSError):
+        new = ", ".join(sorted(stuck))
+        old = ", ".join(sorted(st.unit.name for st in staged if st.unit.name not in stuck))
+        where = f" ({exc.filename})" if isinstance(exc.filename, str) else ""
+        raise SpecError(f"cannot write artifacts under {out_dir}{where}: {exc.strerror or exc}; the write is "
+                        f"half done and could not be undone: new: {new}; previous (unchanged): {old}; run "
+                        "synth again") from exc
 
 
 def _close(units: list[_Unit]) -> None:
@@ -429,14 +584,58 @@ def write_artifacts(files: dict[str, str | bytes], out_dir: Path) -> list[Path]:
     """
     out_dir = Path(out_dir)
     units = _plan(files)
+    created = _make_out_dir(out_dir)
     try:
-        out_dir.mkdir(parents=True, exist_ok=True)
+        return _write_units(units, out_dir)
+    except BaseException:
+        _remove_created(created)  # a failed run leaves no empty --out behind (issue 16)
+        raise
+
+
+def _make_out_dir(out_dir: Path) -> list[Path]:
+    """Create ``out_dir`` and its missing parents; return the directories created, outermost first."""
+    missing = []
+    p = out_dir
+    while p != p.parent:
+        try:
+            os.lstat(p)
+            break
+        except FileNotFoundError:
+            missing.append(p)
+            p = p.parent
+        except OSError:  # (not searchable: mkdir below says so)
+            break
+    created = []
+    try:
+        for d in reversed(missing):
+            try:
+                d.mkdir()
+            except FileExistsError:
+                if not d.is_dir():
+                    raise
+                continue  # made by someone else meanwhile: not ours to remove
+            created.append(d)
     except FileExistsError:
+        _remove_created(created)
         raise SpecError(f"--out {out_dir}: exists and is not a directory") from None
     except OSError as exc:
+        _remove_created(created)
         raise SpecError(f"cannot create the output directory {out_dir}: {exc.strerror or exc}") from exc
     if not out_dir.is_dir():
         raise SpecError(f"--out {out_dir}: exists and is not a directory")
+    return created
+
+
+def _remove_created(created: list[Path]) -> None:
+    """Remove the directories this run created, innermost first, where they are still empty."""
+    for d in reversed(created):
+        try:
+            d.rmdir()
+        except OSError:
+            return
+
+
+def _write_units(units: list[_Unit], out_dir: Path) -> list[Path]:
     if not _DIR_FDS:  # pragma: no cover - exercised by a test that monkeypatches _DIR_FDS
         return _write_by_path(units, out_dir)
     try:
@@ -449,18 +648,40 @@ def write_artifacts(files: dict[str, str | bytes], out_dir: Path) -> list[Path]:
         for unit in units:
             _prepare(dfd, unit, out_dir)
         _checkpoint("prepared", "")
-        written = []
-        for unit in units:
-            if unit.changed:
-                _commit(dfd, unit)
-                written += [out_dir / unit.name / f.name if unit.is_dir else out_dir / f.name for f in unit.changed]
-        return written
+        changed = [unit for unit in units if unit.changed]
+        _commit_all(dfd, changed, out_dir)
+        return [out_dir / unit.name / f.name if unit.is_dir else out_dir / f.name
+                for unit in changed for f in unit.changed]
     except OSError as exc:
         where = f" ({exc.filename})" if isinstance(exc.filename, str) else ""
         raise SpecError(f"cannot write artifacts under {out_dir}{where}: {exc.strerror or exc}") from exc
     finally:
         _close(units)
         os.close(dfd)
+
+
+def remove_units(out_dir: Path, names: list[str]) -> list[str]:
+    """Remove the unit directories ``names`` of ``out_dir`` (plain names; files only inside, no
+    symlink followed), e.g. a hardened spec's previous corpus once the new spec names another.
+    Returns the names removed; a missing one is skipped."""
+    done = []
+    dfd = os.open(out_dir, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
+    try:
+        for name in names:
+            _check_component(name, name)
+            st = _lstat(name, dfd)
+            if st is None or not stat.S_ISDIR(st.st_mode):
+                continue
+            try:
+                _empty_and_remove(name, dfd)
+            except OSError as exc:
+                raise SpecError(f"cannot remove {Path(out_dir) / name}: {exc.strerror or exc}") from exc
+            done.append(name)
+        if done:
+            _fsync_fd(dfd)
+    finally:
+        os.close(dfd)
+    return done
 
 
 def _write_by_path(units: list[_Unit], out_dir: Path) -> list[Path]:

@@ -16,7 +16,8 @@ from collections.abc import Mapping
 
 from .errors import Problem
 from . import spec as spec_mod
-from .spec import MAX_AXIS_VALUES, MAX_BANK_SIZE, SCHEMA_VERSION, AxisRange, Spec, axis_range_is_exact, axis_values
+from .spec import (MAX_AXIS_VALUES, MAX_BANK_SIZE, MAX_BISECTION_STEPS, MAX_C_COUNT, MAX_ROLL_TIME_CONSTANT_S,
+                   MAX_SIM_STEPS, MIN_SAMPLE_TIME_S, SCHEMA_VERSION, AxisRange, Spec, axis_range_is_exact, axis_values)
 
 # C99 + C11 + C23 keywords and C++ (through C++20) keywords and alternative tokens: the name
 # prefixes every identifier of a header that is compiled as C and as C++.
@@ -51,6 +52,41 @@ _RESERVED_MACRO_PREFIXES = (
     (re.compile(r"(PRI|SCN)X"), "<inttypes.h> reserves macros starting with PRIX and SCNX"),
     (re.compile(r"ATOMIC_[A-Z]"), "<stdatomic.h> reserves macros starting with ATOMIC_"),
 )
+
+# The header is N/N.h and firmware builds put N/ on the include path (-I): a name that is the base
+# name of a C standard header (C99..C23) or of the runtime's own headers would shadow it
+# ("stdint" makes a stdint.h that every `#include <stdint.h>` of the build then finds).
+C_HEADER_NAMES = frozenset(
+    """
+    assert complex ctype errno fenv float inttypes iso646 limits locale math setjmp signal stdalign
+    stdarg stdatomic stdbit stdbool stdckdint stddef stdint stdio stdlib stdnoreturn string tgmath
+    threads time uchar wchar wctype
+    rolldesign_runtime rolldesign_check
+    """.split()
+)
+
+# Macros (and macro-like identifiers) of the C standard library, compared case-insensitively: the
+# runtime passes the name to its macros (RD_CONFIG(P)), where a name that is itself a macro
+# (NULL, errno, assert) is expanded before it is pasted into identifiers; and "null", "Eof" are
+# one upper-casing away from it in the generated macros' prefix.
+C_STANDARD_MACROS = {
+    name.lower(): name for name in
+    """
+    NULL EOF BUFSIZ FILENAME_MAX FOPEN_MAX L_tmpnam TMP_MAX SEEK_SET SEEK_CUR SEEK_END stdin stdout
+    stderr errno EDOM ERANGE EILSEQ assert static_assert offsetof CHAR_BIT CHAR_MAX CHAR_MIN
+    SCHAR_MAX SCHAR_MIN UCHAR_MAX SHRT_MAX SHRT_MIN USHRT_MAX INT_MAX INT_MIN UINT_MAX LONG_MAX
+    LONG_MIN ULONG_MAX LLONG_MAX LLONG_MIN ULLONG_MAX MB_LEN_MAX MB_CUR_MAX EXIT_SUCCESS
+    EXIT_FAILURE RAND_MAX CLOCKS_PER_SEC HUGE_VAL HUGE_VALF HUGE_VALL INFINITY NAN FLT_MAX FLT_MIN
+    FLT_EPSILON DBL_MAX DBL_MIN DBL_EPSILON FLT_RADIX math_errhandling MATH_ERRNO MATH_ERREXCEPT
+    complex imaginary I setjmp va_arg va_start va_end va_copy SIG_DFL SIG_ERR SIG_IGN SIGABRT SIGFPE
+    SIGILL SIGINT SIGSEGV SIGTERM SIZE_MAX PTRDIFF_MAX PTRDIFF_MIN WCHAR_MAX WCHAR_MIN WEOF
+    alignas alignof noreturn thread_local bool true false __bool_true_false_are_defined
+    """.split()
+}
+
+# The runtime's namespace: rd_real_t, rd_state, RD_CONFIG, RD_ERR_... (runtime/rolldesign_runtime.h).
+# A vehicle named "rd" would make rd_real_t a second time; "rd_config" would make RD_CONFIG_...
+RUNTIME_PREFIX = "rd"
 
 # The name is also a directory and file name (N/N.h): Windows cannot create these, with any case.
 _WINDOWS_DEVICES = frozenset(["con", "prn", "aux", "nul", *(f"com{i}" for i in range(1, 10)),
@@ -109,13 +145,23 @@ def physical_checks(spec: Spec, lines: Mapping[str, int]) -> list[Problem]:
         add("schema_version", f"unsupported schema version {spec.schema_version}; this rolldesign reads "
                               f"schema_version {SCHEMA_VERSION}")
     _check_name(spec.name, add)
+    _check_vehicle(spec, add)
     lengths = _check_axes(spec, add)
     bank = _check_bank(lengths, add)
     if bank is not None:
         _check_roll_stability(spec, add)
     _check_estimator(spec, bank, add)
     _check_design(spec, add)
-    _check_float_range(spec, add)
+    # The C range is the most generic rule: a value already reported (mass_kg: 5e-324 is below
+    # the mass bound) gets the specific message only.
+    reported = {p.path for p in out}
+
+    def add_unreported(path: str, msg: str) -> None:
+        # (uncertainty.cg_height_m.step under a reported uncertainty.cg_height_m, too)
+        if not any(path == r or path.startswith(r + ".") or path.startswith(r + "[") for r in reported):
+            add(path, msg)
+
+    _check_float_range(spec, add_unreported)
     return out
 
 
@@ -137,7 +183,23 @@ def _check_name(name: str, add) -> None:
     if name in C_KEYWORDS or name.lower() in C_KEYWORDS:
         add("name", f"{name!r} is a C or C++ keyword; choose another name (it prefixes every generated identifier)")
         return
-    if name.lower() in _WINDOWS_DEVICES:
+    low = name.lower()
+    if low in C_HEADER_NAMES:
+        add("name", f"{name!r} is the base name of a C standard or rolldesign runtime header: the generated "
+                    f"{name}/{name}.h would shadow <{low}.h> for every file of a build that puts {name}/ on its "
+                    f"include path; choose another name (e.g. 'v_{name}')")
+        return
+    if low in C_STANDARD_MACROS:
+        std = C_STANDARD_MACROS[low]
+        add("name", f"{name!r} is the C standard library's {std} (compared in any case): passed to the runtime's "
+                    f"macros as the vehicle prefix, a macro is expanded before it names anything, and the generated "
+                    f"macros would start with {name.upper()}; choose another name (e.g. 'v_{name}')")
+        return
+    if low == RUNTIME_PREFIX or low.startswith(RUNTIME_PREFIX + "_"):
+        add("name", f"{name!r} is in the runtime's namespace (rd_real_t, rd_state, RD_CONFIG, RD_ERR_...: "
+                    f"identifiers starting with 'rd_' in any case); choose another name (e.g. 'v_{name}')")
+        return
+    if low in _WINDOWS_DEVICES:
         add("name", f"{name!r} is a reserved device name on Windows: the artifacts {name}/{name}.h could not be "
                     "created or checked out there; choose another name")
         return
@@ -156,6 +218,32 @@ def _check_name(name: str, add) -> None:
             add("name", f"{name!r} makes macros like {name.upper()}_N_MODELS, and {why}; "
                         f"choose another name (e.g. 'v_{name}')")
             return
+
+
+# --------------------------------------------------------------------------- vehicle
+# Smallest physically meaningful vehicle parameters: a 1:10 scale model car is about 1 kg with a
+# 0.1 m wheelbase. Below them the model matrices (entries in 1/m, 1/Jxx, 1/Jzz) overflow or lose
+# every digit (mass_kg: 5e-324 made single_track() divide by a subnormal).
+_VEHICLE_MINIMA = {
+    "mass_kg": (1.0, "kg"),
+    "roll_inertia_kgm2": (1e-3, "kg m^2"),
+    "yaw_inertia_kgm2": (1e-3, "kg m^2"),
+    "cg_to_front_axle_m": (0.01, "m"),
+    "cg_to_rear_axle_m": (0.01, "m"),
+    "track_width_m": (0.01, "m"),
+    "cornering_stiffness_front_n_per_rad": (1.0, "N/rad"),
+    "cornering_stiffness_rear_n_per_rad": (1.0, "N/rad"),
+    "gravity_mps2": (0.1, "m/s^2"),
+    "steering_ratio": (0.1, ""),
+}
+
+
+def _check_vehicle(spec: Spec, add) -> None:
+    for key, (low, unit) in _VEHICLE_MINIMA.items():
+        v = getattr(spec.vehicle, key)
+        if v < low:
+            add(f"vehicle.{key}", f"must be at least {_fmt(low)}{' ' + unit if unit else ''} (smaller than any "
+                                  f"vehicle, even a scale model; the model's matrices would overflow), got {v!r}")
 
 
 # --------------------------------------------------------------------------- grid
@@ -281,10 +369,50 @@ def _check_roll_stability(spec: Spec, add) -> None:
     if len(unstable) > _MAX_UNSTABLE_REPORTED:
         add("uncertainty", f"... and {len(unstable) - _MAX_UNSTABLE_REPORTED} more statically roll-unstable "
                            "(h, k) pairs (k <= m g h)")
+    # A barely stable point (k just above m g h) returns upright with the time constant
+    # c / (k - m g h) of the slow root of Jxeq s^2 + c s + (k - m g h) (overdamped): 5e7 s for a
+    # margin of 1e-4 N m/rad. No car does that, and the certified L1 norm integrates the impulse
+    # response over many such time constants (memory and time grow as 1 / margin). The worst c
+    # of the grid is the binding one.
+    cmax = max(axis_values(u.roll_damping_nms_per_rad))
+    slow = []
+    for h in hs:
+        for i_k, k in enumerate(ks):
+            margin = k - veh.mass_kg * veh.gravity_mps2 * h
+            if margin > 0 and cmax > MAX_ROLL_TIME_CONSTANT_S * margin:
+                slow.append((h, i_k, k, margin))
+    for h, i_k, k, margin in slow[:_MAX_UNSTABLE_REPORTED]:
+        mgh = veh.mass_kg * veh.gravity_mps2 * h
+        need = cmax / MAX_ROLL_TIME_CONSTANT_S
+        path = f"uncertainty.roll_stiffness_nm_per_rad[{i_k}]" if k_is_list else "uncertainty.roll_stiffness_nm_per_rad"
+        add(path, f"at grid point h={_fmt(h)} k={_fmt(k)} c={_fmt(cmax)}: k - m g h = {margin:.3g} N m/rad (m g h = {mgh:.10g}): "
+                  f"the roll mode's time constant would be c / (k - m g h) = {cmax / margin:.3g} s, more than "
+                  f"{_fmt(MAX_ROLL_TIME_CONSTANT_S)} s; need a margin of at least c / {_fmt(MAX_ROLL_TIME_CONSTANT_S)} s "
+                  f"= {need:.4g} N m/rad (k >= {mgh + need:.10g}): raise the roll stiffness, lower the CG height "
+                  "or the roll damping")
+    if len(slow) > _MAX_UNSTABLE_REPORTED:
+        add("uncertainty", f"... and {len(slow) - _MAX_UNSTABLE_REPORTED} more barely stable (h, k) pairs "
+                           f"(c / (k - m g h) > {_fmt(MAX_ROLL_TIME_CONSTANT_S)} s)")
 
 
 # --------------------------------------------------------------------------- estimator
 def _check_estimator(spec: Spec, bank: int | None, add) -> None:
+    est = spec.estimator
+    ts = est.sample_time_s
+    if ts < MIN_SAMPLE_TIME_S:
+        add("estimator.sample_time_s", f"must be at least {MIN_SAMPLE_TIME_S:g} s (a 1 MHz estimator; below it "
+                                       f"the bank's input matrix Bd ~ Ts^2 vanishes in the tables), got {ts!r}")
+    else:
+        counts = [("estimator.min_dwell_time_s", est.min_dwell_time_s, "MMST_MIN_DWELL_SAMPLES")]
+        act = spec.controller.activation
+        if act.law == "roll_ltr":
+            counts.append(("controller.activation.min_on_time_s", act.min_on_time_s, "MIN_ON_SAMPLES"))
+        for path, t, macro in counts:
+            n = t / ts
+            if n > MAX_C_COUNT:
+                add(path, f"is {n:.3g} samples of estimator.sample_time_s = {ts:g} s, more than {MAX_C_COUNT} "
+                          f"(the header's {spec.name.upper()}_{macro} must fit a 32-bit int; the runtime holds it "
+                          f"in an unsigned int), got {t!r}")
     init = spec.estimator.initial_model
     base = "estimator.initial_model"
     if init.policy == "index":
@@ -299,6 +427,8 @@ def _check_estimator(spec: Spec, bank: int | None, add) -> None:
 
 # --------------------------------------------------------------------------- C float range
 _FLT_MAX = 3.4028234663852886e38  # the largest finite IEEE single
+_FLT_MIN = 1.1754943508222875e-38  # the smallest normal IEEE single
+_DBL_MIN = 2.2250738585072014e-308  # the smallest normal IEEE double
 
 
 def _spec_path(segs: tuple) -> str:
@@ -316,9 +446,9 @@ def _spec_path(segs: tuple) -> str:
 
 def _check_float_range(spec: Spec, add) -> None:
     """With ``output.c_scalar: float`` every number must fit a C float: the header stores the
-    spec's numbers (and what is computed from them) as float literals, and 1e39 has none."""
-    if spec.output.c_scalar != "float":
-        return
+    spec's numbers (and what is computed from them) as float literals, and 1e39 has none; and
+    every non-zero number must be a normal number of the C scalar (1e-50 has no float literal
+    but 0)."""
 
     def walk(v, segs: tuple) -> None:
         if isinstance(v, dict):
@@ -327,10 +457,18 @@ def _check_float_range(spec: Spec, add) -> None:
         elif isinstance(v, (list, tuple)):
             for i, x in enumerate(v):
                 walk(x, segs + (i,))
-        elif isinstance(v, float) and abs(v) > _FLT_MAX:
+        elif isinstance(v, float) and is_float and abs(v) > _FLT_MAX:
             add(_spec_path(segs), f"must be at most {_FLT_MAX:.8g} in magnitude (the largest C float; "
                                   f"output.c_scalar is 'float'), got {v!r}; or set output.c_scalar: double")
+        elif isinstance(v, float) and v != 0 and abs(v) < tiny:
+            # The mirror of FLT_MAX: 1e-50 would be written as 0.0f (or a subnormal, which
+            # firmware built with flush-to-zero reads as 0) while the JSON keeps 1e-50.
+            add(_spec_path(segs), f"is non-zero but below {tiny:.8g} in magnitude, the smallest normal C "
+                                  f"{spec.output.c_scalar} (output.c_scalar is {spec.output.c_scalar!r}): the header "
+                                  f"would hold 0 or a subnormal while the JSON keeps the value; got {v!r}")
 
+    is_float = spec.output.c_scalar == "float"
+    tiny = _FLT_MIN if is_float else _DBL_MIN
     walk(spec.model_dump(mode="python", by_alias=True), ())
 
 
@@ -359,3 +497,21 @@ def _check_design(spec: Spec, add) -> None:
     for i, v in enumerate(spec.sliding_mode.speeds_mps):
         if v > vmax:
             add(f"sliding_mode.speeds_mps[{i}]", f"must be <= limits.max_speed_mps = {_fmt(vmax)}, got {_fmt(v)}")
+        elif not v > spec_mod.MIN_SPEED_MPS:
+            add(f"sliding_mode.speeds_mps[{i}]", f"must exceed {_fmt(spec_mod.MIN_SPEED_MPS)} m/s (the single-track "
+                                                 f"model (3) is singular at standstill), got {_fmt(v)}")
+    if design is not None:
+        steps = design.duration_s / design.time_step_s
+        if steps > MAX_SIM_STEPS:
+            add("design.time_step_s", f"design.duration_s / design.time_step_s = {_fmt(design.duration_s)} / "
+                                      f"{design.time_step_s!r} = {steps:.3g} RK4 steps per simulated run, more than "
+                                      f"the cap of {MAX_SIM_STEPS}; need time_step_s >= duration_s / {MAX_SIM_STEPS} "
+                                      f"= {design.duration_s / MAX_SIM_STEPS:g} s, or a shorter duration_s")
+        b = design.bisection
+        floor = b.gain_max / 2.0**MAX_BISECTION_STEPS
+        if b.tolerance < floor:
+            add("design.bisection.tolerance", f"must be at least gain_max / 2^{MAX_BISECTION_STEPS} = "
+                                              f"{_fmt(b.gain_max)} / 2^{MAX_BISECTION_STEPS} = {floor:.6g} N/(m/s^2) "
+                                              f"(at most {MAX_BISECTION_STEPS} halvings of the bracket [0, gain_max]; "
+                                              f"finer steps move the gain by less than 1e-12 of gain_max, below the "
+                                              f"precision of the simulated peak), got {b.tolerance!r}")

@@ -38,6 +38,7 @@ import scipy.linalg
 from .errors import DesignError, SpecError
 from .grid import GridPoint
 from .models import RollParams, VehicleParams, single_track
+from .spec import MAX_BISECTION_STEPS
 from .sim import (MIN_SPEED_MPS, Batch, LoopSettings, PlantTable, SteeringInputs, plant_table, simulate_batch,
                   simulate_reference, steering_inputs)
 
@@ -50,8 +51,15 @@ __all__ = [
     "design_scenarios",
     "closed_loop",
     "l1_norm",
+    "L1HorizonError",
     "certified_peak_ltr",
 ]
+
+# l1_norm's work bound: samples of h per chunk (memory: a (chunk, n) array) and in all (time).
+# The bundled specs need at most 6562 per chunk and 64408 in all; a roll mode at the load-time
+# limit (c / (k - m g h) = 100 s) with a fast yaw mode needs some 10^7.
+_L1_CHUNK = 1 << 16
+_L1_MAX_SAMPLES = 1 << 24
 
 
 # --------------------------------------------------------------------------- result types
@@ -209,6 +217,16 @@ class _Evaluator:
 
 
 # --------------------------------------------------------------------------- certified criterion
+class L1HorizonError(DesignError):
+    """``l1_norm`` would need more than ``_L1_MAX_SAMPLES`` samples: the loop's slowest mode is too
+    slow for its fastest (a nearly marginal loop). ``certified_peak_ltr`` adds the speed, its
+    callers the grid point."""
+
+    def __init__(self, message: str):
+        self.detail = message
+        super().__init__("gains", message)
+
+
 def closed_loop(veh: VehicleParams, p: RollParams, v: float, gain: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The always-active linear loop u = K a_y at the frozen speed v (eq. (3), (11), (6)).
 
@@ -246,6 +264,13 @@ def l1_norm(a: np.ndarray, b: np.ndarray, c: np.ndarray, *, rel_tol: float = 1e-
     -------
     float
         In units of c b s; ``math.inf`` if ``a`` is not Hurwitz.
+
+    Raises
+    ------
+    L1HorizonError
+        The tail is still above ``rel_tol`` after ``_L1_MAX_SAMPLES`` samples (a nearly marginal
+        loop: its slowest mode decays some 10^6 times slower than its fastest). Memory is bounded
+        by ``_L1_CHUNK`` samples at a time whatever the loop.
     """
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
@@ -268,8 +293,19 @@ def l1_norm(a: np.ndarray, b: np.ndarray, c: np.ndarray, *, rel_tol: float = 1e-
     x0 = b.copy()  # x(t) at the start of the current chunk
     t_chunk = 0.0
     seg_start_x = b.copy()  # x at the last zero crossing (start of the current sign segment)
+    used = 0
     while True:
-        n = max(16, int(math.ceil((horizon - t_chunk) / tau)))
+        if used >= _L1_MAX_SAMPLES:
+            slow = 1.0 / float(np.min(-lam.real))
+            raise L1HorizonError(
+                f"the L1 norm of the always-active loop did not converge within {_L1_MAX_SAMPLES} samples "
+                f"({t_chunk:.3g} s): its slowest mode has the time constant {slow:.3g} s against {tau / 0.025:.3g} s "
+                f"for its fastest (ratio {slow * 0.025 / tau:.3g}); the loop is nearly marginal. Raise the roll "
+                "stiffness margin k - m g h, change design.bisection.gain_max, or use design.criterion: simulation")
+        # Bounded chunks (memory); the first chunks of a well-damped loop are below the bound,
+        # so its result does not depend on it.
+        n = min(_L1_CHUNK, max(16, int(math.ceil((horizon - t_chunk) / tau))))
+        used += n
         xs = _powers_apply(phi, x0, n)  # (n + 1, 4): x at t_chunk + k tau
         h = xs @ c
         s = np.sign(h)
@@ -341,12 +377,23 @@ def certified_peak_ltr(veh: VehicleParams, p: RollParams, gain: float, speeds_mp
     (inf, speed) if the loop is unstable at some speed."""
     best, best_v = -1.0, float(speeds_mps[0])
     for v in speeds_mps:
-        val = delta_max_rad * l1_norm(*closed_loop(veh, p, v, gain))
+        try:
+            val = delta_max_rad * l1_norm(*closed_loop(veh, p, v, gain))
+        except L1HorizonError as exc:
+            raise L1HorizonError(f"at K = {gain:g}, v = {v:g} m/s: {exc.detail}") from None
         if val > best:
             best, best_v = val, float(v)
         if math.isinf(val):
             break
     return best, best_v
+
+
+def _certified(veh: VehicleParams, pt: GridPoint, gain: float, speeds_mps, delta_max_rad: float) -> tuple[float, float]:
+    """``certified_peak_ltr`` at grid point ``pt``; a loop too slow to integrate names the point."""
+    try:
+        return certified_peak_ltr(veh, pt.params, gain, speeds_mps, delta_max_rad)
+    except L1HorizonError as exc:
+        raise DesignError("gains", f"grid point {pt.label}: {exc.detail}") from None
 
 
 # --------------------------------------------------------------------------- bisection
@@ -406,7 +453,7 @@ def _tune(spec, veh: VehicleParams, points: tuple[GridPoint, ...], *, simulate) 
         ok0, oktop = unc.holds, top.holds
         measure = None
     else:
-        cert = lambda i, k: certified_peak_ltr(veh, points[i].params, k, speeds, delta_max)[0]  # noqa: E731
+        cert = lambda i, k: _certified(veh, points[i], k, speeds, delta_max)[0]  # noqa: E731
         c0 = np.array([cert(i, 0.0) for i in range(n_pts)])
         ctop = np.array([cert(i, gmax) for i in range(n_pts)])
         ok0, oktop = c0 <= limit, ctop <= limit
@@ -419,7 +466,11 @@ def _tune(spec, veh: VehicleParams, points: tuple[GridPoint, ...], *, simulate) 
     bisect = ~ok0 & oktop
     first = unc.binding.copy()  # the scenario likely to fail first: run it first in its group
     while True:
-        act = np.nonzero(bisect & (hi - lo > tol))[0]
+        # The load-time bound tolerance >= gain_max / 2^MAX_BISECTION_STEPS ends the loop within
+        # that many halvings; the step cap (and stopping where the midpoint is no longer strictly
+        # inside the bracket, below the float spacing) keeps a spec built in code from looping.
+        act = np.nonzero(bisect & (hi - lo > tol) & (steps < MAX_BISECTION_STEPS)
+                         & (0.5 * (lo + hi) > lo) & (0.5 * (lo + hi) < hi))[0]
         if act.size == 0:
             break
         mid = 0.5 * (lo[act] + hi[act])
@@ -443,7 +494,7 @@ def _tune(spec, veh: VehicleParams, points: tuple[GridPoint, ...], *, simulate) 
     gains = shipped_gains(np.where(feasible, hi, gmax), spec.output.c_scalar)
     # Re-simulate every point at its gain, full runs: verification and the reported numbers.
     fin = ev(idx_all, gains, stop=False)
-    certs = [certified_peak_ltr(veh, points[i].params, float(gains[i]), speeds, delta_max) for i in range(n_pts)]
+    certs = [_certified(veh, points[i], float(gains[i]), speeds, delta_max) for i in range(n_pts)]
 
     for i in range(n_pts):
         samples[i].append((float(gains[i]), float(fin.worst[i]), bool(fin.holds[i]), True))

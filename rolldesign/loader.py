@@ -121,6 +121,13 @@ def load_spec(path: str | os.PathLike[str]) -> LoadedSpec:
     if p.is_dir():
         _fail(source, "is a directory, not a spec file")
     try:
+        mode = os.stat(p).st_mode
+    except OSError:
+        mode = None  # open() below says why (no such file, permission denied)
+    if mode is not None and (stat.S_ISFIFO(mode) or stat.S_ISSOCK(mode) or stat.S_ISBLK(mode)):
+        # open() of a FIFO with no writer blocks forever (issue 16); a spec is a regular file.
+        _fail(source, "is not a regular file (a FIFO, socket or block device); name a .yaml file")
+    try:
         with p.open("rb") as f:
             # Read one byte past the cap so "too large" needs no trust in stat() (pipes, /dev/zero).
             data = f.read(MAX_FILE_BYTES + 1)

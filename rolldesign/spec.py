@@ -32,6 +32,18 @@ MAX_AXIS_VALUES = 1000
 # The simulators' speed floor (m/s): A(v) of eq. (3) has 1/v and 1/v^2 entries, so braking stops
 # here and design speeds must exceed it (checked at load time, checks.py).
 MIN_SPEED_MPS = 1.0
+# Caps that bound the work of a valid spec (checked at load time, checks.py; issue 16).
+# RK4 steps per simulated run, design.duration_s / design.time_step_s (the bundled specs: 1e4).
+MAX_SIM_STEPS = 1_000_000
+# Halvings of the bisection bracket: design.bisection.tolerance >= gain_max / 2^40.
+MAX_BISECTION_STEPS = 40
+# The slowest roll recovery a grid point may have, c / (k - m g h) (the bundled specs: 0.2 s).
+MAX_ROLL_TIME_CONSTANT_S = 100.0
+# The fastest estimator: below 1 us, Bd ~ Ts^2 of the bank underflows a float table.
+MIN_SAMPLE_TIME_S = 1e-6
+# Integer macros of the header (sample counts) must fit a 32-bit int (the runtime casts them to
+# unsigned int).
+MAX_C_COUNT = 2**31 - 1
 
 
 class _Model(BaseModel):
@@ -502,6 +514,24 @@ class VerifyIpopt(_Model):
     tol: Annotated[float, Field(gt=0, le=1e-2)] = 1e-6  # IPOPT's `tol` (scaled NLP error)
 
 
+class VerifySearch(_Model):
+    """The global search of `verify` (rolldesign.adversary, docs/verify.md): structured families
+    and CMA-ES on the batched exact simulator, per grid point, speed and gain law; its best inputs
+    are the `global` starts. Cost: about ``runs x population x generations`` exact simulations
+    per case, all cases batched."""
+
+    population: Annotated[int, Field(ge=4, le=1000)] = 16  # CMA-ES samples per generation
+    generations: Annotated[int, Field(ge=0, le=10_000)] = 40  # per run; 0 = the families only
+    runs: Annotated[int, Field(ge=1, le=20)] = 2  # CMA-ES runs per case = `global` starts, from distinct bases
+    knots: Annotated[int, Field(ge=2, le=1000)] = 30  # CMA-ES genome: angle knots over horizon_s (+ 1 scale)
+    # Structured families evaluated exhaustively (the bases of the runs); docs/verify.md.
+    families: tuple[Literal["bang_bang", "resonant", "threshold_riding", "linear_optimum"], ...] = (
+        "bang_bang", "resonant", "threshold_riding", "linear_optimum")
+    # Mixed with the spec's hash, the grid point, the speed and the controller into each case's
+    # seed: the same spec and seed give the same inputs, bit for bit.
+    seed: Annotated[int, Field(ge=0, le=2**63 - 1)] = 0
+
+
 class Verify(_Model):
     """Adversarial steering search of `rolldesign verify` (docs/verify.md): per grid point, speed
     and controller, an optimal control problem over the steering profile within
@@ -524,8 +554,14 @@ class Verify(_Model):
     smoothing_mps2: Annotated[tuple[PosFloat, ...], Field(min_length=1)] = (1.0, 0.3, 0.1)
     # Initial guesses: `design_worst`, the design set's worst maneuver for the case (shifted so its
     # peak is at the horizon's end); `l1`, delta_max sign(h(T - t)) with h the LTR_d impulse response of
-    # the always-active linear loop (the worst input of that loop without a rate limit).
-    starts: Annotated[tuple[Literal["design_worst", "l1"], ...], Field(min_length=1)] = ("design_worst", "l1")
+    # the always-active linear loop (the worst input of that loop without a rate limit); `global`,
+    # the best input of each run of the global search (`search`; not for `sliding`).
+    starts: Annotated[tuple[Literal["design_worst", "l1", "global"], ...], Field(min_length=1)] = (
+        "design_worst", "l1", "global")
+    # Which starts IPOPT refines: `all`, `best` (the start with the highest exact peak), `none`
+    # (the starts as they are: no OCP is built or solved).
+    refine: Literal["all", "best", "none"] = "best"
+    search: VerifySearch = VerifySearch()
     ipopt: VerifyIpopt = VerifyIpopt()
 
 

@@ -1,7 +1,15 @@
 """Adversarial verification (a stage after the design, behind `rolldesign verify`): for every grid
-point, speed and designed controller, an optimal control problem searches the steering input within
-the angle and rate limits that maximises peak |LTR_d|, and every input it returns is re-simulated
-with the exact switched closed loop of ``rolldesign.sim``; that exact peak is the result.
+point, speed and designed controller, a global search on the batched simulator
+(``rolldesign.adversary``) and an optimal control problem refining its best starts search the
+steering input within the angle and rate limits that maximises peak |LTR_d|, and every input is
+re-simulated with the exact switched closed loop of ``rolldesign.sim``; that exact peak is the
+result. For each breaking controlled gain law, ``adversary.levers`` names what would hold its
+worst input.
+
+Starts (``verify.starts``): ``design_worst``, ``l1`` and ``global`` (one per run of the global
+search, ``global1`` ...); ``verify.refine`` chooses which of them IPOPT refines: ``all``, ``best``
+(the highest exact peak) or ``none`` (no OCP is built: casadi is not even imported). The global
+search covers the gain laws only (the batched simulator has no sliding-mode law).
 
 casadi is imported here only, inside the functions that need it (``rolldesign --help`` stays fast);
 matplotlib only inside ``verify_files``. docs/verify.md explains every choice; in short:
@@ -61,18 +69,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import __version__
+from . import __version__, adversary
 from .design import Design
 from .errors import Problem, SpecError
 from .gains import Scenario, certified_peak_ltr, closed_loop, design_scenarios, l1_norm
 from .grid import GridPoint, worst_case_index
-from .models import VehicleParams
+from .models import VehicleParams, single_track
 from .sim import (MIN_SPEED_MPS, Batch, LoopSettings, PlantTable, SteeringInputs, horizon_steps, plant_table,
                   simulate_batch, trace_reference)
-from .spec import Verify
+from .spec import Verify, recorded_csv_text
 
-__all__ = ["Attempt", "ExactTrace", "VerifyCase", "VerifyResult", "run_verify", "verify_json", "verify_files",
-           "summary_table", "CONTROLLED"]
+__all__ = ["Attempt", "StartSpread", "ExactTrace", "VerifyCase", "VerifyResult", "run_verify", "verify_json",
+           "verify_files", "worst_input_files", "worst_input_name", "summary_table", "lever_text", "CONTROLLED",
+           "SAME_OPTIMUM"]
 
 # Controllers whose violation makes `verify` fail (the uncontrolled car is the reference).
 CONTROLLED = ("proportional", "robust", "sliding")
@@ -89,6 +98,9 @@ _SAT_EPS_FRACTION = 1e-3
 _SLIDING_SAT_EPS = 1e-2
 # The traces (and plots) cover the worst input's run up to max(T, t_peak) + this, s.
 _TRACE_TAIL_S = 1.0
+# Two starts ended at the same local optimum when their exact peaks differ by at most this
+# fraction of the case's best (IPOPT's tolerance and the resampling move a peak by ~1e-4).
+SAME_OPTIMUM = 1e-3
 
 
 # --------------------------------------------------------------------------- results
@@ -99,7 +111,8 @@ class Attempt:
     Attributes
     ----------
     start : str
-        ``design_worst`` or ``l1`` (``verify.starts``).
+        ``design_worst``, ``l1`` or ``global1``, ``global2``, ... (the runs of the global search),
+        ``verify.starts``.
     smoothing_mps2 : float or None
         Width w of the smoothed threshold of this solve; None for a start, for a solve of a law
         with nothing to smooth (K = 0 or threshold 0), and for ``sliding`` (one solve per start,
@@ -108,7 +121,8 @@ class Attempt:
         IPOPT's return status; ``start`` for the start itself; ``error: ...`` if CasADi raised.
     iterations : int
     smoothed_peak_ltr : float
-        s LTR_d(T) of this input in the OCP's smoothed model (at the first width for a start).
+        s LTR_d(T) of this input in the OCP's smoothed model (at the first width for a start);
+        NaN (null in the JSON) with ``verify.refine: none``, which builds no OCP.
     peak_ltr : float
         Exact re-simulated peak |LTR_d| (``math.inf`` if the exact loop diverged).
     """
@@ -119,6 +133,30 @@ class Attempt:
     iterations: int
     smoothed_peak_ltr: float
     peak_ltr: float
+
+
+@dataclass(frozen=True)
+class StartSpread:
+    """Where the starts of one case ended: each start's result is the largest exact peak of its
+    attempts (the start itself and the IPOPT solves from it).
+
+    Attributes
+    ----------
+    peaks : tuple of (str, float)
+        (start, its result) in ``verify.starts`` order (``global`` expanded to its runs).
+    best, median, worst : float
+        Of those results.
+    distinct_optima : int
+        How many different results: sorted, a result more than ``SAME_OPTIMUM`` (relative to
+        the best) above the previous one starts a new optimum. 1 = every start ended at the
+        same value (as far as the exact peak tells).
+    """
+
+    peaks: tuple[tuple[str, float], ...]
+    best: float
+    median: float
+    worst: float
+    distinct_optima: int
 
 
 @dataclass(frozen=True)
@@ -165,8 +203,8 @@ class VerifyCase:
     smoothed_peak_ltr : float
         The same input's s LTR_d(T) in the smoothed OCP model (at its solve's width).
     found_by : str
-        Which attempt gave the worst input: ``"design_worst start"``, ``"l1 + IPOPT"`` or
-        ``"l1 + IPOPT w=0.3"`` (the smoothing width, m/s^2).
+        Which attempt gave the worst input: ``"design_worst start"``, ``"global1 start"``,
+        ``"l1 + IPOPT"`` or ``"l1 + IPOPT w=0.3"`` (the smoothing width, m/s^2).
     design_peak_ltr : float
         The design set's worst peak |LTR_d| for this controller, point and speed (rolldesign.sim;
         for ``sliding`` closedloop.simulate with the exact sliding law).
@@ -183,6 +221,17 @@ class VerifyCase:
         ``sliding``: delta_max x the L1 norm of its loop inside the boundary layer (sat(z) = z) at
         the frozen speed, a reference (exact while the law stays linear at constant speed).
     attempts : tuple of Attempt
+    spread : StartSpread
+    search : adversary.SearchResult or None
+        The global search of this case (None without the `global` start, and for ``sliding``:
+        the batched simulator has no sliding-mode law).
+    lever : adversary.Lever or None
+        For a controlled gain law (``proportional``, ``robust``) above the limit: the gain that
+        would hold the worst input, or what binds (threshold, brake limit); else None.
+    near_threshold_s : float
+        Time up to the peak during which the worst input keeps (1 - 10 %) a_thr <= |a_y| <= a_thr,
+        just under the activation threshold with the controller off (0 without a threshold and
+        for ``sliding``).
     t_s : (N + 1,) ndarray, s
         The OCP's nodes.
     delta_rad : (N + 1,) ndarray, rad
@@ -205,6 +254,10 @@ class VerifyCase:
     design_max_rate_degps: float
     l1_bound: float
     attempts: tuple[Attempt, ...]
+    spread: StartSpread
+    search: adversary.SearchResult | None
+    lever: adversary.Lever | None
+    near_threshold_s: float
     t_s: np.ndarray
     delta_rad: np.ndarray
     trace: ExactTrace
@@ -454,15 +507,9 @@ def _impulse_signs(a: np.ndarray, b: np.ndarray, c: np.ndarray, dt: float, n: in
 # --------------------------------------------------------------------------- exact evaluation
 def _steering_rows(knots: list[np.ndarray], t_nodes: np.ndarray, dt: float, n_steps: int) -> SteeringInputs:
     """Piecewise-linear inputs through ``knots`` at ``t_nodes``, held after the last node, sampled at
-    the half steps RK4 uses (exact for piecewise-linear inputs)."""
-    th = np.arange(2 * n_steps + 1) * (0.5 * dt)
-    rows = np.array([np.interp(th, t_nodes, k) for k in knots], dtype=float).reshape(len(knots), 2 * n_steps + 1)
-    const = []
-    for row in rows:
-        differs = np.nonzero(row != row[-1])[0]
-        const.append(0 if differs.size == 0 else int(differs[-1]) // 2 + 1)
-    return SteeringInputs(road_wheel_rad=np.ascontiguousarray(rows), constant_from_step=np.array(const, dtype=np.int64),
-                          time_step_s=float(dt), n_steps=int(n_steps))
+    the half steps RK4 uses (exact for piecewise-linear inputs): ``adversary.steering_rows``."""
+    return adversary.steering_rows(np.array(knots, dtype=float).reshape(len(knots), len(t_nodes)), t_nodes, dt,
+                                   n_steps)
 
 
 def _exact_peaks(plants, inputs: SteeringInputs, plant: int, speed: float, gain: float, settings: LoopSettings):
@@ -574,42 +621,81 @@ def _design_set_worst(plants, inputs: SteeringInputs, keys, gains, settings: Loo
     return [_DesignWorst(float(peak[j, r]), float(tpk[j, r]), int(r)) for j, r in enumerate(rows)]
 
 
-def _starts(kinds, su: _Setup, worst: _DesignWorst, inputs: SteeringInputs, loop) -> list[tuple[str, np.ndarray]]:
-    """Initial rates (N,) of each start kind, each following its target angle as the limits allow."""
+def _starts(kinds, su: _Setup, worst: _DesignWorst, inputs: SteeringInputs, loop,
+            found: tuple[adversary.Candidate, ...]) -> list[tuple[str, np.ndarray]]:
+    """Initial rates (N,) of each start kind, each following its target angle as the limits allow;
+    ``global`` gives one start per run of the global search (``found``), ``global1`` first."""
     out = []
     for kind in kinds:
         if kind == "design_worst":  # the worst design maneuver, delayed (or advanced) to peak at T
             th = np.arange(inputs.road_wheel_rad.shape[1]) * (0.5 * inputs.time_step_s)
             target = np.interp(su.t_nodes + worst.t_peak - su.horizon, th, inputs.road_wheel_rad[worst.row], left=0.0)
-        else:  # "l1": delta_max sign(h(T - t)) of the always-active linear loop
+            out.append((kind, _rate_limited(target, su.dt_ocp, su.rate_max, su.delta_max)))
+        elif kind == "l1":  # delta_max sign(h(T - t)) of the always-active linear loop
             target = su.delta_max * _impulse_signs(*loop, su.dt_ocp, su.n)[::-1]
-        out.append((kind, _rate_limited(target, su.dt_ocp, su.rate_max, su.delta_max)))
+            out.append((kind, _rate_limited(target, su.dt_ocp, su.rate_max, su.delta_max)))
+        else:  # "global": each run's best input, delayed by whole intervals so that its peak is at T
+            for r, c in enumerate(found, 1):
+                # Delaying an input from straight driving delays its run (the loop is time-invariant
+                # until it turns): the peak moves to T, and the held angle after it can only add.
+                # Whole nodes, so the input is the same polyline; a peak after T stays where it is.
+                delay = max(0, int(round((su.horizon - c.t_peak_s) / su.dt_ocp)))
+                target = np.concatenate([np.zeros(delay), c.delta_rad])[:su.n + 1]
+                out.append((f"global{r}", _rate_limited(target, su.dt_ocp, su.rate_max, su.delta_max)))
     return out
 
 
-def _search(ocp: _Ocp, su: _Setup, starts, v: float, gain: float, smooth_law: bool):
-    """Every candidate of one case: each start, then one IPOPT solve per width from it.
+def _start_candidates(ocp: _Ocp | None, su: _Setup, starts, v: float, gain: float, width: float):
+    """The starts as candidates: (start, None, "start", 0, smoothed s LTR_d(T) or NaN, angles (N + 1,), sign)."""
+    cands = []
+    for kind, rate0 in starts:
+        ltr_t, sign = math.nan, 1.0
+        if ocp is not None:
+            xs = ocp.rollout(rate0, v, gain, width)
+            ltr_t = float(ocp.c_ltr @ xs[:4, -1])  # LTR_d(T) of the smoothed model
+            sign = 1.0 if ltr_t >= 0.0 else -1.0  # maximise the sign the start already has
+        cands.append((kind, None, "start", 0, sign * ltr_t, _project(rate0, su.dt_ocp, su.rate_max, su.delta_max),
+                      sign))
+    return cands
+
+
+def _refine(ocp: _Ocp, su: _Setup, kind: str, rate0: np.ndarray, v: float, gain: float, sign: float,
+            smooth_law: bool):
+    """One IPOPT solve per width from the start ``rate0`` (continuation).
 
     Returns a list of (start, width or None, status, iterations, smoothed objective, angles (N + 1,))."""
     # A law with nothing to smooth is solved once (the width does not enter its model).
     widths = su.smooth_widths if smooth_law else su.smooth_widths[-1:]
+    xs = ocp.rollout(rate0, v, gain, widths[0])
+    z = np.concatenate([xs.ravel(order="F"), rate0])
+    warm = None
     cands = []
-    for kind, rate0 in starts:
-        xs = ocp.rollout(rate0, v, gain, widths[0])
-        ltr_t = float(ocp.c_ltr @ xs[:4, -1])  # LTR_d(T) of the smoothed model
-        sign = 1.0 if ltr_t >= 0.0 else -1.0  # maximise the sign the start already has
-        cands.append((kind, None, "start", 0, sign * ltr_t, _project(rate0, su.dt_ocp, su.rate_max, su.delta_max)))
-        z = np.concatenate([xs.ravel(order="F"), rate0])
-        warm = None
-        for w in widths:
-            label = w if smooth_law else None
-            try:
-                rate, status, iters, obj, warm, z = ocp.solve(z, v, gain, w, sign, warm)
-            except RuntimeError as exc:  # CasADi raised (not an IPOPT status): keep what we have
-                cands.append((kind, label, f"error: {exc}".splitlines()[0][:200], 0, math.nan, cands[-1][5]))
-                break
-            cands.append((kind, label, status, iters, obj, _project(rate, su.dt_ocp, su.rate_max, su.delta_max)))
+    last = _project(rate0, su.dt_ocp, su.rate_max, su.delta_max)
+    for w in widths:
+        label = w if smooth_law else None
+        try:
+            rate, status, iters, obj, warm, z = ocp.solve(z, v, gain, w, sign, warm)
+        except RuntimeError as exc:  # CasADi raised (not an IPOPT status): keep what we have
+            cands.append((kind, label, f"error: {exc}".splitlines()[0][:200], 0, math.nan, last))
+            break
+        last = _project(rate, su.dt_ocp, su.rate_max, su.delta_max)
+        cands.append((kind, label, status, iters, obj, last))
     return cands
+
+
+def _spread(attempts) -> StartSpread:
+    """Each start's best exact peak, and how many different optima they reached (``SAME_OPTIMUM``)."""
+    best_of: dict[str, float] = {}
+    for a in attempts:
+        best_of[a.start] = max(best_of.get(a.start, -math.inf), a.peak_ltr)
+    vals = np.array(list(best_of.values()))
+    top = float(np.max(vals))
+    scale = top if math.isfinite(top) and top > 0 else 1.0
+    srt = np.sort(vals)
+    optima = 1 + int(np.count_nonzero(np.diff(srt) > SAME_OPTIMUM * scale)) if np.all(np.isfinite(srt)) else \
+        len(set(srt.tolist()))
+    return StartSpread(peaks=tuple((k, float(p)) for k, p in best_of.items()), best=top,
+                       median=float(np.median(vals)), worst=float(np.min(vals)), distinct_optima=optima)
 
 
 def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | None = None) -> VerifyResult:
@@ -688,50 +774,115 @@ def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | No
             r = int(np.argmax([pk for pk, _ in runs]))
             worst[j] = _DesignWorst(runs[r][0], runs[r][1], r)
 
-    ocps: dict[tuple[int, bool], _Ocp] = {}
     laws: dict[int, _SlidingLaw] = {}
+    loops = {}
+    for j, ((i, v, ctrl), gain) in enumerate(zip(keys, gains)):
+        if ctrl == "sliding":
+            if i not in laws:
+                laws[i] = _SlidingLaw.of(design.sliding, i)
+            loops[j] = laws[i].linear_loop(veh, points[i].params, v, design.sliding, i)
+        else:
+            loops[j] = closed_loop(veh, points[i].params, v, gain)
+
+    # The global search (rolldesign.adversary) of every gain-law case at once; the design set's
+    # worst and the l1 input are among its candidates whatever verify.starts says.
+    space = adversary.SearchSpace(t_nodes=su.t_nodes, delta_max=su.delta_max, rate_max=su.rate_max,
+                                  time_step_s=su.dt, n_steps=su.n_eval, loop=su.exact)
+    searched: dict[int, adversary.SearchResult] = {}
+    total = len(keys) + (1 if "global" in vs.starts and gain_keys else 0)
+    if "global" in vs.starts and gain_keys:
+        sc = vs.search
+        cases_in = []
+        for j in gain_keys:
+            i, v, ctrl = keys[j]
+            known = tuple((kind, _project(rate, su.dt_ocp, su.rate_max, su.delta_max))
+                          for kind, rate in _starts(("design_worst", "l1"), su, worst[j], inputs, loops[j], ()))
+            cases_in.append(adversary.SearchCase(
+                plant=i, speed_mps=v, gain=gains[j], model=single_track(veh, points[i].params, v),
+                seed=adversary.case_seed(design.spec_sha256, points[i].index, v, ctrl, sc.seed), known=known))
+        res = adversary.global_search(plants, cases_in, space=space, population=sc.population,
+                                      generations=sc.generations, runs=sc.runs, knots=sc.knots, families=sc.families)
+        searched = dict(zip(gain_keys, res))
+        if progress is not None:
+            progress(1, total, "global search")
+    if "global" in vs.starts and "sliding" in vs.controllers:
+        warnings.append("the global search does not cover `sliding` (the batched simulator has no sliding-mode law): "
+                        "its starts are " + (", ".join(k for k in vs.starts if k != "global") or "l1"))
+
+    ocps: dict[tuple[int, bool], _Ocp] = {}
     found = []
     sliding_runs: dict[int, object] = {}
     for j, ((i, v, ctrl), gain) in enumerate(zip(keys, gains)):
         pt = points[i]
         where = f"{pt.label}, {v:g} m/s, {ctrl}"
         is_sm = ctrl == "sliding"
-        if is_sm and i not in laws:
-            laws[i] = _SlidingLaw.of(design.sliding, i)
-        if (i, is_sm) not in ocps:  # one NLP per grid point (and law), for every speed, start and width
-            ocps[(i, is_sm)] = _Ocp(plants, i, mass_kg=veh.m, threshold=thr, umax=umax,
-                                    braking=d.speed_dynamics == "braking", horizon_s=su.horizon, intervals=su.n,
-                                    substeps=vs.substeps, delta_max=su.delta_max, rate_max=su.rate_max,
-                                    max_iter=vs.ipopt.max_iter, tol=vs.ipopt.tol,
-                                    sliding=laws[i] if is_sm else None)
-        loop = laws[i].linear_loop(veh, pt.params, v, design.sliding, i) if is_sm else closed_loop(veh, pt.params, v, gain)
-        lam_h = float(np.max(np.abs(np.linalg.eigvals(loop[0])))) * su.dt_ocp / vs.substeps
-        if lam_h > 1.0:
-            warnings.append(f"{where}: the OCP's RK4 substep is coarse (|lambda| h = {lam_h:.2f} > 1); raise "
-                            "verify.intervals or verify.substeps")
-        cands = _search(ocps[(i, is_sm)], su, _starts(vs.starts, su, worst[j], inputs, loop), v, gain,
-                        smooth_law=not is_sm and gain != 0.0 and thr > 0.0)
-        if is_sm:  # every candidate under the exact law (closedloop.simulate, sliding_mode_controller)
-            runs = [_sliding_run(design, i, v, _knot_steering(su.t_nodes, c[5]), su, su.n_eval) for c in cands]
-            pk = [_sliding_peak(r) for r in runs]
-            peaks, tpks = np.array([a for a, _ in pk]), np.array([b for _, b in pk])
+        loop = loops[j]
+        smooth_law = not is_sm and gain != 0.0 and thr > 0.0
+        ocp = None
+        if vs.refine != "none":
+            if (i, is_sm) not in ocps:  # one NLP per grid point (and law), for every speed, start and width
+                ocps[(i, is_sm)] = _Ocp(plants, i, mass_kg=veh.m, threshold=thr, umax=umax,
+                                        braking=d.speed_dynamics == "braking", horizon_s=su.horizon, intervals=su.n,
+                                        substeps=vs.substeps, delta_max=su.delta_max, rate_max=su.rate_max,
+                                        max_iter=vs.ipopt.max_iter, tol=vs.ipopt.tol,
+                                        sliding=laws[i] if is_sm else None)
+            ocp = ocps[(i, is_sm)]
+            lam_h = float(np.max(np.abs(np.linalg.eigvals(loop[0])))) * su.dt_ocp / vs.substeps
+            if lam_h > 1.0:
+                warnings.append(f"{where}: the OCP's RK4 substep is coarse (|lambda| h = {lam_h:.2f} > 1); raise "
+                                "verify.intervals or verify.substeps")
+        kinds = [k for k in vs.starts if not (is_sm and k == "global")] or ["l1"]
+        starts = _starts(kinds, su, worst[j], inputs, loop, searched[j].runs if j in searched else ())
+
+        def exact(angles):  # exact peaks (and the sliding law's runs) of the inputs at the nodes
+            if is_sm:  # closedloop.simulate with sliding_mode_controller
+                runs = [_sliding_run(design, i, v, _knot_steering(su.t_nodes, a), su, su.n_eval) for a in angles]
+                pk = [_sliding_peak(r) for r in runs]
+                return np.array([a for a, _ in pk]), np.array([b for _, b in pk]), runs
+            ins = _steering_rows(list(angles), su.t_nodes, su.dt, su.n_eval)
+            pk, tp = _exact_peaks(plants, ins, i, v, gain, su.exact)
+            return pk, tp, [None] * len(angles)
+
+        width0 = su.smooth_widths[0] if smooth_law else su.smooth_widths[-1]
+        firsts = _start_candidates(ocp, su, starts, v, gain, width0)
+        p0, t0, r0 = exact([c[5] for c in firsts])
+        p0 = np.where(np.isfinite(p0), p0, np.inf)
+        if vs.refine == "all":
+            chosen = set(range(len(starts)))
+        elif vs.refine == "best":
+            chosen = {int(np.argmax(p0))}
+        else:
+            chosen = set()
+        cands, peaks, tpks, runs = [], [], [], []
+        for k, ((kind, rate0), first) in enumerate(zip(starts, firsts)):
+            cands.append(first[:6])
+            peaks.append(p0[k])
+            tpks.append(t0[k])
+            runs.append(r0[k])
+            if k in chosen:
+                sols = _refine(ocp, su, kind, rate0, v, gain, first[6], smooth_law)
+                pk, tp, rr = exact([c[5] for c in sols])
+                cands += sols
+                peaks += list(pk)
+                tpks += list(tp)
+                runs += rr
+        peaks = np.where(np.isfinite(peaks), peaks, np.inf)
+        tpks = np.array(tpks)
+        if is_sm:
             for r in runs:
                 if isinstance(r, str):
                     warnings.append(f"{where}: the exact sliding-mode loop failed under a candidate ({r}); "
                                     "its peak counts as infinite")
                     break
-        else:
-            ins = _steering_rows([c[5] for c in cands], su.t_nodes, su.dt, su.n_eval)
-            peaks, tpks = _exact_peaks(plants, ins, i, v, gain, su.exact)
-        peaks = np.where(np.isfinite(peaks), peaks, np.inf)
         best = int(np.argmax(peaks))
         if is_sm:
             sliding_runs[j] = runs[best]
         attempts = tuple(Attempt(start=c[0], smoothing_mps2=c[1], status=c[2], iterations=c[3],
                                  smoothed_peak_ltr=float(c[4]), peak_ltr=float(p)) for c, p in zip(cands, peaks))
-        if not any(a.status in _CONVERGED for a in attempts):
+        solves = [a for a in attempts if a.status != "start"]
+        if solves and not any(a.status in _CONVERGED for a in solves):
             warnings.append(f"{where}: no IPOPT solve converged (statuses "
-                            f"{sorted({a.status for a in attempts if a.status != 'start'})}); the worst input is "
+                            f"{sorted({a.status for a in solves})}); the worst input is "
                             "the best of the starts and iterates; raise verify.ipopt.max_iter")
         if tpks[best] >= duration - 10 * su.dt and math.isfinite(peaks[best]):
             warnings.append(f"{where}: the worst peak is at the end of the re-simulated run ({tpks[best]:.3f} s); "
@@ -750,9 +901,22 @@ def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | No
                       + ("" if bc[1] is None else f" w={bc[1]:g}")),
             design_peak_ltr=w.peak, design_scenario=Scenario(rows_meta[w.row][0], rows_meta[w.row][1], v),
             design_t_peak_s=w.t_peak, design_max_rate_degps=float(rate_degps[w.row]),
-            l1_bound=float(l1), attempts=attempts, t_s=su.t_nodes.copy(), delta_rad=bc[5].copy()))
+            l1_bound=float(l1), attempts=attempts, spread=_spread(attempts), search=searched.get(j),
+            t_s=su.t_nodes.copy(), delta_rad=bc[5].copy()))
         if progress is not None:
-            progress(j + 1, len(keys), where)
+            progress(j + 1 + total - len(keys), total, where)
+
+    # The lever of every breaking controlled gain law: bisect its gain on its worst input.
+    lever_js = [j for j, f in enumerate(found) if f["breaks_limit"] and f["controller"] in ("proportional", "robust")]
+    lever_of: dict[int, adversary.Lever] = {}
+    if lever_js:
+        lv = adversary.levers(
+            plants, [adversary.SearchCase(plant=keys[j][0], speed_mps=keys[j][1], gain=gains[j],
+                                          model=single_track(veh, points[keys[j][0]].params, keys[j][1]), seed=0)
+                     for j in lever_js],
+            [found[j]["delta_rad"] for j in lever_js], space=space, gain_max=float(d.bisection.gain_max),
+            tolerance=float(d.bisection.tolerance))
+        lever_of = dict(zip(lever_js, lv))
 
     # Exact traces of every worst input: one batched numpy run (the same RK4 as the peaks) for the
     # gain laws; the sliding law's run of its worst input (closedloop), cut to the same length.
@@ -777,7 +941,10 @@ def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | No
             k = min(n_tr + 1, len(run.t))
             traces[j] = ExactTrace(t_s=run.t[:k].copy(), delta_rad=run.delta[:k].copy(), ltr=run.ltr[:k].copy(),
                                    ay_mps2=run.a_y[:k].copy(), u_n=run.u[:k].copy(), speed_mps=run.v[:k].copy())
-    cases = tuple(VerifyCase(**f, trace=traces[j]) for j, f in enumerate(found))
+    cases = tuple(VerifyCase(**f, trace=traces[j], lever=lever_of.get(j), near_threshold_s=(
+        0.0 if f["controller"] == "sliding" else
+        adversary.near_threshold_time(traces[j].ay_mps2, traces[j].t_s, f["t_peak_s"], thr)))
+        for j, f in enumerate(found))
     return VerifyResult(
         spec_name=spec.name, source_file=design.source_file, spec_sha256=design.spec_sha256,
         ltr_limit=float(lim.ltr_limit), max_steering_wheel_angle_deg=float(lim.max_steering_wheel_angle_deg),
@@ -818,6 +985,19 @@ def verify_json(result: VerifyResult) -> str:
             "attempts": [{"start": a.start, "smoothing_mps2": a.smoothing_mps2, "status": a.status,
                           "iterations": a.iterations, "smoothed_peak_ltr": _num(a.smoothed_peak_ltr),
                           "peak_ltr": _num(a.peak_ltr)} for a in c.attempts],
+            "starts": {"per_start": [{"start": k, "peak_ltr": _num(v)} for k, v in c.spread.peaks],
+                       "best": _num(c.spread.best), "median": _num(c.spread.median), "worst": _num(c.spread.worst),
+                       "distinct_optima": c.spread.distinct_optima},
+            "global_search": None if c.search is None else {
+                "evaluations": c.search.evaluations,
+                "family_best": {"source": c.search.family_best.source, "peak_ltr": _num(c.search.family_best.peak_ltr)},
+                "runs": [{"source": r.source, "peak_ltr": _num(r.peak_ltr), "t_peak_s": r.t_peak_s}
+                         for r in c.search.runs]},
+            "lever": None if c.lever is None else {
+                "binds": c.lever.binds, "hold_gain": c.lever.hold_gain, "peak_at_hold_gain": c.lever.peak_at_hold_gain,
+                "gain_max": c.lever.gain_max, "peak_at_gain_max": _num(c.lever.peak_at_gain_max),
+                "hold_threshold_mps2": c.lever.hold_threshold_mps2},
+            "near_threshold_s": c.near_threshold_s,
             "input": {"t_s": [float(t) for t in c.t_s],
                       "steering_wheel_deg": [float(x) for x in np.degrees(c.delta_rad) * result.steering_ratio],
                       "between_nodes": "linear", "after_last_node": "held"},
@@ -833,6 +1013,8 @@ def verify_json(result: VerifyResult) -> str:
                    "steering_ratio": result.steering_ratio},
         "settings": {**result.settings.model_dump(mode="json"), "speeds_mps": list(result.speeds_mps),
                      "solver": "casadi nlpsol ipopt (linear solver mumps), direct multiple shooting",
+                     "global_search": "rolldesign.adversary: structured families and CMA-ES (package cma) on "
+                                      "rolldesign.sim, exact peaks",
                      "objective": "max s LTR_d(T), s = +-1 (the peak over [0, T] equals it, see docs/verify.md)",
                      "evaluation": {"simulator": "rolldesign.sim, exact switched law (13), no early exit",
                                     "time_step_s": result.evaluation_time_step_s,
@@ -908,17 +1090,70 @@ def verify_files(result: VerifyResult) -> dict[str, str | bytes]:
     return files
 
 
+def _f4(x: float) -> str:
+    return "inf" if not math.isfinite(x) else f"{x:.4f}"
+
+
+def lever_text(case: VerifyCase, threshold_mps2: float) -> str:
+    """One line naming what would hold ``case``'s worst input (its lever) and how long the input
+    rides just under the activation threshold; empty without a lever."""
+    lv = case.lever
+    if lv is None:
+        return ""
+    head = f"{case.point.label}, {case.speed_mps:g} m/s, {case.controller} (K = {case.gain:.1f}): "
+    if lv.binds == "gain":
+        what = f"K = {lv.hold_gain:.1f} would hold this input (peak {lv.peak_at_hold_gain:.4f})"
+    else:
+        what = f"no K <= {lv.gain_max:g} holds it (peak {_f4(lv.peak_at_gain_max)} at {lv.gain_max:g}): "
+        if lv.binds == "brake_limit":
+            what += "the brake limit controller.max_brake_force_n binds (without it the cap would hold it)"
+        elif lv.binds == "threshold":
+            what += f"the {threshold_mps2:g} m/s^2 activation threshold binds"
+            what += ("" if lv.hold_threshold_mps2 is None else
+                     f" (at {lv.hold_threshold_mps2:.2f} m/s^2, K = {lv.gain_max:g} holds it)")
+        else:
+            what += "raise design.bisection.gain_max"
+    ride = ""
+    if threshold_mps2 > 0:
+        ride = (f"; {case.near_threshold_s:.2f} s of it before the peak with |a_y| within "
+                f"{adversary.NEAR_THRESHOLD_BAND:.0%} below the threshold, the controller off")
+    return head + what + ride
+
+
 def summary_table(result: VerifyResult) -> str:
-    """A fixed-width table of every case, for the terminal."""
+    """A fixed-width table of every case, for the terminal, then the lever of every breaking
+    controlled case (``lever_text``)."""
     head = (f"verify {result.spec_name}: worst steering input within {result.max_steering_wheel_angle_deg:g} deg and "
             f"{result.max_steering_wheel_rate_degps:g} deg/s at the steering wheel; LTR limit {result.ltr_limit:g}")
-    cols = ("grid point", "v m/s", "controller", "K", "design set", "maneuver", "verify", "t s", "found by", "")
+    cols = ("grid point", "v m/s", "controller", "K", "design set", "maneuver", "verify", "t s", "found by",
+            "starts best/median/worst (optima)", "")
     rows = []
     for c in result.cases:
+        sp = c.spread
         rows.append((c.point.label, f"{c.speed_mps:g}", c.controller, f"{c.gain:.1f}", f"{c.design_peak_ltr:.4f}",
-                     f"{c.design_scenario.maneuver} x{c.design_scenario.fraction:g}",
-                     "inf" if not math.isfinite(c.peak_ltr) else f"{c.peak_ltr:.4f}", f"{c.t_peak_s:.3f}",
-                     c.found_by, ("BREAKS" if c.controller in CONTROLLED else "(exceeds)") if c.breaks_limit else "ok"))
+                     f"{c.design_scenario.maneuver} x{c.design_scenario.fraction:g}", _f4(c.peak_ltr),
+                     f"{c.t_peak_s:.3f}", c.found_by,
+                     f"{_f4(sp.best)}/{_f4(sp.median)}/{_f4(sp.worst)} ({sp.distinct_optima})",
+                     ("BREAKS" if c.controller in CONTROLLED else "(exceeds)") if c.breaks_limit else "ok"))
     widths = [max(len(r[k]) for r in rows + [cols]) for k in range(len(cols))]
     fmt = lambda r: "  ".join(s.ljust(w) for s, w in zip(r, widths)).rstrip()  # noqa: E731
-    return "\n".join([head, fmt(cols), fmt(tuple("-" * w for w in widths))] + [fmt(r) for r in rows])
+    lines = [head, fmt(cols), fmt(tuple("-" * w for w in widths))] + [fmt(r) for r in rows]
+    levers = [lever_text(c, result.activation_threshold_mps2) for c in result.cases if c.lever is not None]
+    if levers:
+        lines += ["", "what would hold the breaking inputs:"] + [f"  {t}" for t in levers]
+    return "\n".join(lines)
+
+
+def worst_input_name(result: VerifyResult, case: VerifyCase) -> str:
+    """``<spec>_p<grid index>_v<speed>_<controller>.csv``: one file per case, from the case alone."""
+    return f"{result.spec_name}_p{case.point.index}_v{case.speed_mps:g}_{case.controller}.csv"
+
+
+def worst_input_files(result: VerifyResult) -> dict[str, str]:
+    """``{name: text}`` of every worst input above the limit (``breaks_limit``, every controller), in
+    the format of the ``recorded`` maneuver (``spec.recorded_csv_text``): the header
+    ``t_s,steering_wheel_deg``, then the steering-wheel angle at the OCP's nodes from t = 0 (0 deg),
+    linear in between, the last value held; for ``write_artifacts`` (``verify --save-worst``)."""
+    return {worst_input_name(result, c): recorded_csv_text(
+                c.t_s, np.degrees(c.delta_rad) * result.steering_ratio)
+            for c in result.cases if c.breaks_limit}

@@ -49,6 +49,10 @@ def c_float(x: float, scalar: str) -> str:
         f32 = np.float32(x)
         if not math.isfinite(float(f32)):
             raise ValueError(f"value {x!r} overflows float")
+        if x != 0 and abs(float(f32)) < _FLT_MIN:
+            # 1e-50 would read back as 0.0f (or a subnormal, 0 under flush-to-zero) while the JSON
+            # keeps 1e-50: the spec's numbers are checked at load time, this guards computed ones.
+            raise ValueError(f"value {x!r} underflows float (rounds to {float(f32)!r})")
         # Shortest decimal that reads back as the same float32 (Dragon4 'unique'): exact for
         # the declared type and readable (0.001f, not 0.00100000005f).
         if f32 == 0 or 1e-4 <= abs(float(f32)) < 1e7:
@@ -66,8 +70,23 @@ def c_float(x: float, scalar: str) -> str:
     return text + suffix
 
 
+# The smallest normal float32; the largest count an integer macro may hold (it must fit the
+# runtime's unsigned int on a 32-bit target, and an int).
+_FLT_MIN = 1.1754943508222875e-38
+C_COUNT_MAX = 2**31 - 1
+
+
 def c_int(n: int) -> str:
     return str(int(n))
+
+
+def c_count(n: int) -> str:
+    """A non-negative integer macro value that fits a 32-bit int (the runtime casts counts to
+    ``unsigned int``). The spec is checked at load time; this guards the emitter."""
+    n = int(n)
+    if not 0 <= n <= C_COUNT_MAX:
+        raise ValueError(f"integer {n} does not fit a 32-bit int (0..{C_COUNT_MAX})")
+    return str(n)
 
 
 def c_string(s: str) -> str:

@@ -16,7 +16,7 @@ import jinja2
 from .. import __version__
 from ..design import Design
 from ..spec import SCHEMA_VERSION
-from .cformat import Naming, c_comment_text, c_float, c_string
+from .cformat import Naming, c_comment_text, c_count, c_float, c_string
 from .jsonout import gain_sign_factor
 
 
@@ -57,11 +57,11 @@ def _bank_context(d: Design, nm: Naming, scalar: str) -> dict:
         "beta": c_float(b.beta, scalar),
         "lambda_": c_float(b.forgetting_factor_per_s, scalar),
         "decay": c_float(b.decay_per_sample, scalar),
-        "p": b.error_norm_power,
-        "initial_index": b.initial_index,
+        "p": c_count(b.error_norm_power),
+        "initial_index": c_count(b.initial_index),
         "tie_tolerance": c_float(b.tie_tolerance, scalar),
         "hysteresis": c_float(b.hysteresis, scalar),
-        "min_dwell_samples": b.min_dwell_samples,
+        "min_dwell_samples": c_count(b.min_dwell_samples),
     }
 
 
@@ -97,7 +97,7 @@ def _gains_context(d: Design, nm: Naming, scalar: str) -> dict | None:
         # roll_ltr constants (0 for the threshold law, which does not read them)
         "on_level": c_float(act.on_level if roll else 0.0, scalar),
         "off_level": c_float(act.off_level if roll else 0.0, scalar),
-        "min_on_samples": act.min_on_samples(d.bank.sample_time_s) if roll else 0,
+        "min_on_samples": c_count(act.min_on_samples(d.bank.sample_time_s) if roll else 0),
         "mgt": c_float(ltr_weight_n(d.vehicle), scalar),
         "threshold": c_float(g.activation_threshold_mps2, scalar),
         "sign": "1" if sgn > 0 else "-1",
@@ -121,7 +121,7 @@ def build_context(d: Design) -> dict:
         "spec_sha256": d.spec_sha256,
         "spec_sha256_str": c_string(d.spec_sha256),
         "description": c_comment_text(s.description),
-        "n_models": len(d.points),
+        "n_models": c_count(len(d.points)),
         "n_h": len({p.params.h for p in d.points}),
         "n_k": len({p.params.k for p in d.points}),
         "n_c": len({p.params.c for p in d.points}),

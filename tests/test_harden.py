@@ -1,0 +1,88 @@
+"""`rolldesign harden` (issue 12, section 2): design, verify, add the breaking inputs, bisect again."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from rolldesign.cli import app
+from rolldesign.loader import load_spec
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def small_spec(tmp_path: Path, *, threshold: float = 4.0, extra: dict | None = None) -> Path:
+    """The paper's car at one CG height (0.85 m), a fast verify (global search only, small budget)."""
+    doc = yaml.safe_load((ROOT / "specs" / "mmst_table2.yaml").read_text())
+    doc["name"] = "small"
+    doc["uncertainty"]["cg_height_m"] = [0.85]
+    doc["controller"]["activation_threshold_mps2"] = threshold
+    doc["verify"] = {"controllers": ["proportional"], "starts": ["design_worst", "l1", "global"], "refine": "none",
+                     "horizon_s": 3.0, "intervals": 150,
+                     "search": {"population": 12, "generations": 8, "runs": 1, "knots": 16}}
+    for k, v in (extra or {}).items():
+        doc[k] = {**doc.get(k, {}), **v}
+    p = tmp_path / "small.yaml"
+    p.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return p
+
+
+def run(*args):
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+def test_harden_without_codesign_names_the_threshold(tmp_path):
+    spec = small_spec(tmp_path)
+    r = run("harden", spec, "--rounds", "3")
+    # The threshold-riding input breaks the |a_y| law at any gain: harden says what binds.
+    assert r.exit_code == 3, r.output
+    assert "activation threshold" in r.output or "--threshold-step" in r.output
+    assert not (tmp_path / "small_hardened.yaml").exists()
+    assert not list(tmp_path.glob("small_hardened.corpus-*"))
+
+
+def test_harden_with_threshold_codesign_converges_and_writes_a_spec_synth_designs(tmp_path):
+    spec = small_spec(tmp_path)
+    r = run("harden", spec, "--rounds", "8", "--threshold-step", "1.0")
+    assert r.exit_code == 0, r.output
+    assert "harden: round 1:" in r.output
+    out = tmp_path / "small_hardened.yaml"
+    ls = load_spec(out)  # what was written loads (the corpus files validate)
+    corpus = list(tmp_path.glob("small_hardened.corpus-*"))
+    assert len(corpus) == 1
+    recorded = {n: m for n, m in ls.spec.maneuvers.items() if m.type == "recorded"}
+    assert recorded and set(recorded) <= set(ls.spec.design.maneuvers)
+    assert ls.spec.controller.activation_threshold_mps2 < 4.0  # co-designed
+    # synth of the hardened spec: deterministic, and its design set holds the corpus.
+    gen = tmp_path / "gen"
+    assert run("synth", out, "--out", gen).exit_code == 0
+    js = json.loads((gen / "small_hardened" / "small_hardened.json").read_text())
+    (entry,) = js["gains"]["entries"]
+    assert entry["feasible"] and entry["peak_ltr_simulation"] <= 1.0
+    first = (gen / "small_hardened" / "small_hardened.h").read_bytes()
+    assert run("synth", out, "--out", tmp_path / "gen2").exit_code == 0
+    assert (tmp_path / "gen2" / "small_hardened" / "small_hardened.h").read_bytes() == first
+    # verify of the hardened design finds nothing above the limit (the last round's verdict).
+    r = run("verify", out, "--out", tmp_path / "build")
+    assert r.exit_code == 0, r.output
+
+
+def test_harden_needs_a_design_section(tmp_path):
+    doc = yaml.safe_load((ROOT / "specs" / "lmi_bus.yaml").read_text())
+    doc.pop("design", None)
+    p = tmp_path / "bus.yaml"
+    p.write_text(yaml.safe_dump(doc, sort_keys=False))
+    r = run("harden", p)
+    assert r.exit_code in (2, 3) and "design" in r.output
+    assert not list(tmp_path.glob("*hardened*"))
+
+
+@pytest.mark.parametrize("name", ["int", "x" * 60])
+def test_harden_refuses_a_bad_name(tmp_path, name):
+    spec = small_spec(tmp_path)
+    r = run("harden", spec, "--name", name)
+    assert r.exit_code == 2 and "--name" in r.output
