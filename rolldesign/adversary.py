@@ -639,12 +639,23 @@ def _evaluate(plants, cases, rows, owner, space):
 
 
 # --------------------------------------------------------------------------- the lever
+def law_threshold(loop: LoopSettings) -> float:
+    """The activation law's threshold: |a_y| (m/s^2) of the papers' law, the LTR on-level of
+    ``roll_ltr`` (0: always on)."""
+    return loop.ltr_on_level if loop.activation_law == "roll_ltr" else loop.activation_threshold_mps2
+
+
+def _with_threshold(loop: LoopSettings, value: float) -> LoopSettings:
+    if loop.activation_law == "roll_ltr":  # (the off level follows, keeping the hysteresis closed)
+        return dataclasses.replace(loop, ltr_on_level=value, ltr_off_level=min(loop.ltr_off_level, value))
+    return dataclasses.replace(loop, activation_threshold_mps2=value)
+
+
 def _peak_with(plants, delta, case: SearchCase, space: SearchSpace, gain: float, *, threshold=None,
                umax=None) -> float:
-    lp = space.loop
+    lp = space.loop if threshold is None else _with_threshold(space.loop, threshold)
     sp = dataclasses.replace(space, loop=dataclasses.replace(
-        lp, activation_threshold_mps2=lp.activation_threshold_mps2 if threshold is None else threshold,
-        max_brake_force_n=lp.max_brake_force_n if umax is None else umax))
+        lp, max_brake_force_n=lp.max_brake_force_n if umax is None else umax))
     pk, _ = exact_peaks(plants, delta[None, :], np.array([case.plant]), np.array([case.speed_mps]),
                         np.array([gain]), sp)
     return float(pk[0])
@@ -690,7 +701,7 @@ def levers(plants: PlantTable, cases: Sequence[SearchCase], inputs: Sequence[np.
                 _peak_with(plants, delta[j], c, space, gain_max, umax=math.inf) <= limit:
             out.append(Lever("brake_limit", None, None, gmax, float(pk_top[j]), None))
             continue
-        thr = lp.activation_threshold_mps2
+        thr = law_threshold(lp)
         if not thr > 0.0:
             out.append(Lever("gain_cap", None, None, gmax, float(pk_top[j]), None))
             continue

@@ -63,6 +63,7 @@ approaches is known: delta_max x the L1 norm of the impulse response (``gains.ce
 from __future__ import annotations
 
 import json
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -365,11 +366,17 @@ class _SlidingLaw:
         return m.a + np.outer(m.b_u, row), m.b_delta.copy(), m.c_ltr.copy()
 
 
+# The OCP's smoothing width for the roll_ltr law, in LTR per (m/s^2) of verify.smoothing_mps2: the
+# default widths 1, 0.3, 0.1 m/s^2 become 0.1, 0.03, 0.01 in LTR (|a_y| of 10 m/s^2 ~ LTR 1).
+_LTR_WIDTH_PER_MPS2 = 0.1
+
+
 class _Ocp:
     """The multiple-shooting NLP of one grid point (parameters: gain K, width w, sign s), built
     once and solved for every speed, controller, start and width."""
 
     def __init__(self, plants: PlantTable, row: int, *, mass_kg: float, threshold: float, umax: float,
+                 ltr_on_level: float | None = None,
                  braking: bool, horizon_s: float, intervals: int, substeps: int, delta_max: float,
                  rate_max: float, max_iter: int, tol: float, sliding: _SlidingLaw | None = None):
         import casadi as ca
@@ -402,6 +409,15 @@ class _Ocp:
                 e = _SLIDING_SAT_EPS
                 sat = 0.5 * (ca.sqrt((z + 1.0) ** 2 + e * e) - ca.sqrt((z - 1.0) ** 2 + e * e))
                 u = sliding.brake_force_per_input * (ca.dot(eq_row, st) - g * sat)
+            elif ltr_on_level is not None:
+                # roll_ltr: on while |LTR| >= on_level, smoothed like the threshold law, the width
+                # read in LTR units (verify.smoothing_mps2 / 10). The smooth model has no hysteresis
+                # or on-time (the law brakes at least as long): it proposes inputs, and every one is
+                # re-simulated with the exact law.
+                ltr = ca.dot(ca.DM(self.c_ltr), st)
+                wl = _LTR_WIDTH_PER_MPS2 * p[1]
+                act = 0.5 * (1.0 + ca.tanh((ca.sqrt(ltr * ltr + (0.01 * wl) ** 2) - ltr_on_level) / wl))
+                u = p[0] * ay * act
             elif threshold > 0.0:
                 act = 0.5 * (1.0 + ca.tanh((ca.sqrt(ay * ay + (0.01 * p[1]) ** 2) - threshold) / p[1]))
                 u = p[0] * ay * act
@@ -729,7 +745,11 @@ def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | No
         vs = vs.model_copy(update={"controllers": tuple(vs.controllers) + ("sliding",)})
     speeds = _speeds(spec)
     ratio = float(spec.vehicle.steering_ratio)
-    thr = float(spec.controller.activation_threshold_mps2)
+    # The law's threshold as the OCP smooths it: |a_y| (m/s^2) for the papers' law; for roll_ltr
+    # the OCP smooths the LTR on-level instead (ltr_on) and no a_y threshold exists.
+    roll_ltr = spec.controller.activation.law == "roll_ltr"
+    ltr_on = float(spec.controller.activation.on_level) if roll_ltr else None
+    thr = 0.0 if roll_ltr else float(spec.controller.activation_threshold_mps2)
     umax = math.inf if spec.controller.max_brake_force_n is None else float(spec.controller.max_brake_force_n)
     duration = max(float(d.duration_s), float(vs.horizon_s))
     su = _Setup(
@@ -738,8 +758,8 @@ def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | No
         horizon=float(vs.horizon_s), n=int(vs.intervals),
         t_nodes=np.arange(vs.intervals + 1) * (float(vs.horizon_s) / vs.intervals),
         dt=float(d.time_step_s), n_eval=horizon_steps(duration, d.time_step_s),
-        exact=LoopSettings(activation_threshold_mps2=thr, max_brake_force_n=umax, speed_dynamics=d.speed_dynamics,
-                           ltr_limit=float(lim.ltr_limit), settle_tolerance=None),  # no early exit: full peaks
+        # The design's loop, its activation law included; no early exit: full peaks.
+        exact=dataclasses.replace(LoopSettings.from_spec(spec), settle_tolerance=None),
         smooth_widths=tuple(float(w) for w in vs.smoothing_mps2))
     points = design.points
     plants = plant_table(veh, [p.params for p in points])
@@ -817,11 +837,11 @@ def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | No
         where = f"{pt.label}, {v:g} m/s, {ctrl}"
         is_sm = ctrl == "sliding"
         loop = loops[j]
-        smooth_law = not is_sm and gain != 0.0 and thr > 0.0
+        smooth_law = not is_sm and gain != 0.0 and (thr > 0.0 or roll_ltr)
         ocp = None
         if vs.refine != "none":
             if (i, is_sm) not in ocps:  # one NLP per grid point (and law), for every speed, start and width
-                ocps[(i, is_sm)] = _Ocp(plants, i, mass_kg=veh.m, threshold=thr, umax=umax,
+                ocps[(i, is_sm)] = _Ocp(plants, i, mass_kg=veh.m, threshold=thr, ltr_on_level=ltr_on, umax=umax,
                                         braking=d.speed_dynamics == "braking", horizon_s=su.horizon, intervals=su.n,
                                         substeps=vs.substeps, delta_max=su.delta_max, rate_max=su.rate_max,
                                         max_iter=vs.ipopt.max_iter, tol=vs.ipopt.tol,

@@ -86,3 +86,21 @@ def test_harden_refuses_a_bad_name(tmp_path, name):
     spec = small_spec(tmp_path)
     r = run("harden", spec, "--name", name)
     assert r.exit_code == 2 and "--name" in r.output
+
+
+def test_verify_attacks_the_law_the_design_runs(tmp_path):
+    """A roll_ltr design is verified against roll_ltr (not the |a_y| threshold law): the design
+    set's worst peak that verify re-simulates is the one the bisection reported."""
+    from rolldesign.design import design
+    from rolldesign.verify import run_verify
+
+    spec = small_spec(tmp_path, extra={"controller": {"activation": {"law": "roll_ltr"}}})
+    ls = load_spec(spec)
+    d = design(ls.spec, source_name=ls.source_name)
+    (entry,) = d.gains.entries
+    v = run_verify(d)
+    (case,) = v.cases
+    assert case.design_peak_ltr == pytest.approx(entry.peak_ltr, abs=1e-4)  # (the design's settle slack)
+    # (the laws differ on this design set: the threshold law's gain is another one)
+    lt = load_spec(small_spec(tmp_path / "thr" if (tmp_path / "thr").mkdir() is None else tmp_path))
+    assert design(lt.spec, source_name=lt.source_name).gains.entries[0].gain != entry.gain
