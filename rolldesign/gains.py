@@ -28,6 +28,7 @@ u = K a_y the stabilising gains are K >= 0 ("physical"). The paper's table (14) 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -175,7 +176,9 @@ class _Evaluator:
         self.scenarios, self.inputs, self.input_of = design_scenarios(spec)
         self.plants: PlantTable = plant_table(veh, [p.params for p in points])
         self.labels = [p.label for p in points]  # by position in `points`, as `idx`
-        self.settings = LoopSettings.from_spec(spec)
+        # The design target: the limit less the design margin (design_limit); verify and
+        # simulate keep the limit itself.
+        self.settings = dataclasses.replace(LoopSettings.from_spec(spec), ltr_limit=design_limit(spec))
         self.speeds = np.array([s.speed_mps for s in self.scenarios])
         self.calls = 0
         self.scenarios_run = 0
@@ -423,11 +426,17 @@ def tune_gains_reference(spec, veh: VehicleParams, points: tuple[GridPoint, ...]
     return _tune(spec, veh, points, simulate=simulate_reference)
 
 
+def design_limit(spec) -> float:
+    """The peak |LTR_d| the gains must keep on the design set: ``limits.ltr_limit x (1 -
+    design.ltr_margin)``."""
+    return float(spec.limits.ltr_limit) * (1.0 - float(spec.design.ltr_margin))
+
+
 def _tune(spec, veh: VehicleParams, points: tuple[GridPoint, ...], *, simulate) -> GainSchedule:
     d = spec.design
     if d is None:
         raise ValueError("spec has no design section")
-    limit = float(spec.limits.ltr_limit)
+    limit = design_limit(spec)
     gmax = float(d.bisection.gain_max)
     tol = float(d.bisection.tolerance)
     n_pts = len(points)
@@ -629,7 +638,7 @@ def _peak_text(sim_peak: float, cert_peak: float, measure) -> str:
 def _infeasible_text(spec, pt: GridPoint, samples, ev: _Evaluator, top: _Evaluation, i: int, cert, measure) -> str:
     d = spec.design
     gmax = d.bisection.gain_max
-    limit = spec.limits.ltr_limit
+    limit = design_limit(spec)
     full = [(v, k) for k, v, _, c in samples if c]
     best, k_best = min(full)
     sc = ev.scenarios[int(top.binding[i])]

@@ -81,20 +81,22 @@ def _with_threshold(controller, value: float):
     return controller.model_copy(update={"activation_threshold_mps2": float(value)})
 
 
-def _with(spec: Spec, *, maneuvers: dict, threshold: float, emit: bool = True) -> Spec:
+def _with(spec: Spec, *, maneuvers: dict, threshold: float, margin: float | None = None, emit: bool = True) -> Spec:
     """``spec`` with ``maneuvers`` added to its design set and the law's threshold set; ``emit``:
     an infeasible point is returned (flagged) instead of raised, so that the loop can react."""
     d = spec.design
     names = tuple(d.maneuvers) + tuple(n for n in maneuvers if n not in d.maneuvers and n not in spec.maneuvers)
     return spec.model_copy(update={
         "maneuvers": {**spec.maneuvers, **maneuvers},
-        "design": d.model_copy(update={"maneuvers": names, "on_infeasible": "emit" if emit else d.on_infeasible}),
+        "design": d.model_copy(update={"maneuvers": names, "on_infeasible": "emit" if emit else d.on_infeasible,
+                                       "ltr_margin": d.ltr_margin if margin is None else float(margin)}),
         "controller": _with_threshold(spec.controller, threshold),
     })
 
 
 def harden(spec: Spec, *, source_name: str, rounds: int, corpus_dir: str, threshold_step: float | None,
-           run_verify: Callable, progress: Callable[[HardenRound], None] | None = None) -> HardenResult:
+           run_verify: Callable, margin: float | None = None,
+           progress: Callable[[HardenRound], None] | None = None) -> HardenResult:
     """Harden ``spec`` (module docstring).
 
     Parameters
@@ -110,6 +112,10 @@ def harden(spec: Spec, *, source_name: str, rounds: int, corpus_dir: str, thresh
         point has no feasible gain; None keeps the spec's threshold.
     run_verify : callable
         ``run_verify(design) -> VerifyResult`` (the CLI passes verify.run_verify with progress).
+    margin : float, optional
+        ``design.ltr_margin`` of the hardened spec (None: the spec's): the corpus is held at
+        ``ltr_limit x (1 - margin)`` while verify judges against ``ltr_limit``, so that the
+        adversary's next inputs, near those of the corpus, stay below the limit.
 
     Raises
     ------
@@ -127,7 +133,7 @@ def harden(spec: Spec, *, source_name: str, rounds: int, corpus_dir: str, thresh
     history: list[HardenRound] = []
     lowered = False
     for r in range(1, rounds + 1):
-        work = _with(spec, maneuvers=added, threshold=threshold)
+        work = _with(spec, maneuvers=added, threshold=threshold, margin=margin)
         d = design(work, source_name=source_name)
         infeasible = [e.point.label for e in d.gains.entries if not e.feasible]
         while infeasible:
@@ -143,7 +149,7 @@ def harden(spec: Spec, *, source_name: str, rounds: int, corpus_dir: str, thresh
                                             f"with {key} = {threshold:g}; raise design.bisection.gain_max")
             threshold = lower
             lowered = True
-            work = _with(spec, maneuvers=added, threshold=threshold)
+            work = _with(spec, maneuvers=added, threshold=threshold, margin=margin)
             d = design(work, source_name=source_name)
             infeasible = [e.point.label for e in d.gains.entries if not e.feasible]
         v = run_verify(d)
@@ -165,7 +171,7 @@ def harden(spec: Spec, *, source_name: str, rounds: int, corpus_dir: str, thresh
         if progress is not None:
             progress(rnd)
         if not broken:
-            final = _with(spec, maneuvers=added, threshold=threshold, emit=False)
+            final = _with(spec, maneuvers=added, threshold=threshold, margin=margin, emit=False)
             return HardenResult(spec=final, corpus=corpus, rounds=tuple(history), converged=True, design=d, verify=v)
         added.update(new)
     worst = max(history[-1].worst_peak, limit)

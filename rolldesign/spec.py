@@ -431,6 +431,10 @@ class Design(_Model):
     criterion: Literal["simulation", "certified"] = "simulation"
     bisection: Bisection = Bisection()
     on_infeasible: Literal["error", "emit"] = "error"
+    # Fraction of limits.ltr_limit kept free on the design set: the gains hold peak |LTR_d| <=
+    # ltr_limit x (1 - ltr_margin) on it, headroom for inputs outside it (a finite corpus of worst
+    # inputs cannot contain every input; `rolldesign harden --margin` sets it). 0: the papers'.
+    ltr_margin: Annotated[float, Field(ge=0, le=0.2)] = 0.0
     # A simulation may stop once the input is constant and a Lyapunov bound proves the rest of
     # the run cannot raise the peak |LTR_d| by more than this (LTR units); the reported peak is
     # then at most this much above the full-horizon one, never below. 0 = exact (still exits).

@@ -104,3 +104,18 @@ def test_verify_attacks_the_law_the_design_runs(tmp_path):
     # (the laws differ on this design set: the threshold law's gain is another one)
     lt = load_spec(small_spec(tmp_path / "thr" if (tmp_path / "thr").mkdir() is None else tmp_path))
     assert design(lt.spec, source_name=lt.source_name).gains.entries[0].gain != entry.gain
+
+
+def test_design_margin_holds_the_design_set_below_the_limit(tmp_path):
+    from rolldesign.design import design
+
+    plain = load_spec(small_spec(tmp_path))
+    (tmp_path / "m").mkdir()
+    margin = load_spec(small_spec(tmp_path / "m", extra={"design": {"ltr_margin": 0.05}}))
+    e0 = design(plain.spec, source_name="a.yaml").gains.entries[0]
+    e1 = design(margin.spec, source_name="b.yaml").gains.entries[0]
+    assert e0.peak_ltr <= 1.0 and e0.peak_ltr > 0.95  # the bisection sits at the limit ...
+    assert e1.peak_ltr <= 0.95 and e1.gain > e0.gain  # ... or at the limit less the margin
+    bad = small_spec(tmp_path / "m", extra={"design": {"ltr_margin": 0.5}})
+    r = run("validate", bad)
+    assert r.exit_code == 2 and "design.ltr_margin" in r.output

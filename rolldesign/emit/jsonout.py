@@ -173,6 +173,7 @@ def _gains(d: Design) -> dict[str, Any]:
         "activation": activation,
         "activation_threshold_mps2": _num(g.activation_threshold_mps2),
         "ltr_limit": _num(d.spec.limits.ltr_limit),
+        "ltr_margin": _num(d.spec.design.ltr_margin),
         "max_brake_force_n": None if d.spec.controller.max_brake_force_n is None else _num(d.spec.controller.max_brake_force_n),
         "peak_ltr_certified_null_means": "the always-active linear loop is unstable at some design speed",
         "warnings": list(g.warnings),

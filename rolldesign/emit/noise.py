@@ -120,7 +120,7 @@ _JSON_RULES = _rules([
     (r"estimator\.models\[\]\.(cg_height_m|roll_stiffness_nm_per_rad|roll_damping_nms_per_rad)", "exact"),
     (r"estimator\.(decay_per_sample|tie_tolerance|hysteresis)", "closed_form"),
     (r"estimator\.models\[\]\.(a_continuous|b_continuous|ad|bd)(\[\])*", "closed_form"),
-    (r"gains\.(activation_threshold_mps2|ltr_limit|max_brake_force_n)", "exact"),
+    (r"gains\.(activation_threshold_mps2|ltr_limit|ltr_margin|max_brake_force_n)", "exact"),
     (r"gains\.activation\.(on_level|off_level|min_on_time_s)", "exact"),
     (r"gains\.activation\.ltr_mgt_n", "closed_form"),
     (r"gains\.entries\[\]\.(cg_height_m|roll_stiffness_nm_per_rad|roll_damping_nms_per_rad)", "exact"),
