@@ -200,8 +200,8 @@ def synth(
         files, models = _build(_spec_paths(specs))
         # A unit whose files on disk mean the same (differ only by floating-point noise: another
         # CPU's BLAS kernels) is left as it is, so regenerating elsewhere makes no git diff.
-        kept = unit_within_noise(files, read_existing(files, out), models.__getitem__)
-        on_disk = read_existing([r for r in files if r.split("/")[0] in kept], out)
+        on_disk = read_existing(files, out)
+        kept = unit_within_noise(files, on_disk, models.__getitem__)
         to_write = {rel: (on_disk[rel] if rel.split("/")[0] in kept else text) for rel, text in files.items()}
         written = write_artifacts(to_write, out)
         for rel in sorted(files):

@@ -58,3 +58,19 @@ def design_for(name: str, *, artifacts: bool = False, overrides: dict | None = N
 
         return emit_all(d)
     return d
+
+
+def assert_fast_matches_reference(fast, ref, settle_tolerance: float) -> None:
+    """The numba kernel's SimResult ``fast`` against the numpy reference's ``ref`` of the same
+    scenarios: the same violations; peaks never below the full-horizon peak and at most the
+    settle exit's slack above it; identical peaks, peak times and end speeds where both ran to
+    the same stop."""
+    import numpy as np
+
+    assert np.array_equal(fast.violated, ref.violated)
+    diff = fast.peak_ltr - ref.peak_ltr
+    assert np.all(diff >= -1e-12) and np.all(diff <= settle_tolerance + 1e-12)
+    full = fast.t_stop_s == ref.t_stop_s
+    assert np.allclose(fast.peak_ltr[full], ref.peak_ltr[full], rtol=0, atol=1e-12)
+    assert np.array_equal(fast.t_peak_s[full], ref.t_peak_s[full])
+    assert np.allclose(fast.speed_end_mps[full], ref.speed_end_mps[full], rtol=1e-12)

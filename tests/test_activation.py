@@ -17,7 +17,7 @@ from rolldesign.sim import (Batch, LoopSettings, plant_table, roll_ltr_decision,
 from rolldesign.spec import Elk, Sine, SineWithDwell, StepSteer
 
 from .conftest import TABLE2
-from .helpers import spec_text
+from .helpers import assert_fast_matches_reference, spec_text
 
 PARAMS = [RollParams(h=h, k=36000.0, c=5000.0) for h in (0.5, 0.7, 0.85)]
 STEP = StepSteer(type="step_steer", start_time_s=0.0, ramp_time_s=0.3)
@@ -125,13 +125,8 @@ def test_fast_path_matches_reference(plants, kw):
     for stop in (False, True):
         fast = simulate_batch(plants, inputs, batch, settings=st, stop_at_violation=stop)
         ref = simulate_reference(plants, inputs, batch, settings=st, stop_at_violation=stop)
-        assert np.array_equal(fast.violated, ref.violated)
-        diff = fast.peak_ltr - ref.peak_ltr
-        assert np.all(diff >= -1e-12) and np.all(diff <= st.settle_tolerance + 1e-12)
-        full = fast.t_stop_s == ref.t_stop_s
-        assert np.allclose(fast.peak_ltr[full], ref.peak_ltr[full], rtol=0, atol=1e-12)
-        assert np.array_equal(fast.t_peak_s[full], ref.t_peak_s[full])
-        assert np.allclose(fast.speed_end_mps[full], ref.speed_end_mps[full], rtol=1e-12)
+        # The settle exit reports an upper bound at most settle_tolerance above the full peak.
+        assert_fast_matches_reference(fast, ref, st.settle_tolerance)
     # The law changes the outcome (not the threshold law under another name): with a gain, the
     # peaks differ from the accel_threshold loop's.
     thr = simulate_reference(plants, inputs, batch, settings=settings(activation_law="accel_threshold"),

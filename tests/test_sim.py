@@ -17,6 +17,8 @@ from rolldesign.sim import (MIN_SPEED_MPS, Batch, LoopSettings, plant_table, sim
                             steering_inputs, trace_reference)
 from rolldesign.spec import Elk, SineWithDwell, StepSteer
 
+from .helpers import assert_fast_matches_reference
+
 from .conftest import TABLE2
 
 HS = (0.5, 0.7, 0.85)
@@ -75,14 +77,8 @@ def test_fast_path_matches_reference(plants, kw):
     for stop in (False, True):
         fast = simulate_batch(plants, inputs, batch, settings=st, stop_at_violation=stop)
         ref = simulate_reference(plants, inputs, batch, settings=st, stop_at_violation=stop)
-        assert np.array_equal(fast.violated, ref.violated)
         # The settle exit reports an upper bound at most settle_tolerance above the full peak.
-        diff = fast.peak_ltr - ref.peak_ltr
-        assert np.all(diff >= -1e-12) and np.all(diff <= st.settle_tolerance + 1e-12)
-        full = fast.t_stop_s == ref.t_stop_s
-        assert np.allclose(fast.peak_ltr[full], ref.peak_ltr[full], rtol=0, atol=1e-12)
-        assert np.array_equal(fast.t_peak_s[full], ref.t_peak_s[full])
-        assert np.allclose(fast.speed_end_mps[full], ref.speed_end_mps[full], rtol=1e-12)
+        assert_fast_matches_reference(fast, ref, st.settle_tolerance)
         if stop:
             assert np.all(fast.t_stop_s[fast.violated] == fast.t_peak_s[fast.violated])
 
