@@ -1,15 +1,15 @@
 """The baselines of benchmarks/run.py (issue 8): what a user would otherwise write to simulate the
 same closed loop, and the physical limit.
 
-1. python-control: the loop of ``rolldesign.sim`` (eq. (3), (6), (11), (13), the threshold, the
+1. python-control: the loop of ``rolldesign.sim.kernel`` (eq. (3), (6), (11), (13), the threshold, the
    speed state m dv/dt = -|u|) as a ``control.nlsys`` (NonlinearIOSystem) simulated by
    ``control.input_output_response`` one scenario at a time, with its default integrator
    (scipy's RK45, rtol 1e-3, atol 1e-6) and the output sampled on the 1 ms grid. Tighter
    tolerances make it far slower (the switching law chatters along |a_y| = threshold during a
    held steer: rtol 1e-6 took 246 s for one 10 s step steer), so the defaults are the kind
    baseline. Its peaks agree with the fast path to ~4e-4 (run.py prints the largest difference).
-2. batched numpy RK4: ``rolldesign.gains.tune_gains_reference``, the same bisection with every
-   simulation by ``rolldesign.sim.simulate_reference`` (all scenarios of a call in one array,
+2. batched numpy RK4: ``rolldesign.design.gains.tune_gains_reference``, the same bisection with every
+   simulation by ``rolldesign.sim.kernel.simulate_reference`` (all scenarios of a call in one array,
    RK4 stages as numpy expressions, a Python loop over time, stop at the first violation).
 3. the FLOP limit: the floating-point operations of the RK4 steps the fast path integrates
    (``FLOPS_PER_STEP`` x scenario-steps) at the machine's measured peak single-core rate.
@@ -24,11 +24,11 @@ import time
 
 import numpy as np
 
-from rolldesign.maneuvers import steering_wheel_deg
-from rolldesign.models import RollParams, VehicleParams, single_track
-from rolldesign.sim import MIN_SPEED_MPS, LoopSettings
+from rolldesign.sim.maneuvers import steering_wheel_deg
+from rolldesign.model.vehicle import RollParams, VehicleParams, single_track
+from rolldesign.sim.kernel import MIN_SPEED_MPS, LoopSettings
 
-# Floating-point operations of one RK4 step of the kernel (rolldesign.sim._lanes_step_py),
+# Floating-point operations of one RK4 step of the kernel (rolldesign.sim.kernel._lanes_step_py),
 # counting every add, multiply and divide (abs, negation, compares and selects not counted):
 #   one right-hand side (_lane_stage_py): 1/v 1, a_y 10, K a_y 1, beta' 14, psi_dd 8, phi_dd 10,
 #       phi' 1, v' 1                                                    = 46, four stages = 184

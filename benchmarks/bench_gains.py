@@ -1,4 +1,4 @@
-"""Time the gain synthesis (rolldesign.gains.tune_gains) and the simulator behind it.
+"""Time the gain synthesis (rolldesign.design.gains.tune_gains) and the simulator behind it.
 
     python benchmarks/bench_gains.py [--threads N]
 
@@ -23,11 +23,11 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-import rolldesign.gains as gains_mod
-from rolldesign.grid import grid_points
-from rolldesign.models import VehicleParams
-from rolldesign.sim import Batch, LoopSettings, plant_table, simulate_batch, simulate_reference
-from rolldesign.spec import Spec
+import rolldesign.design.gains as gains_mod
+from rolldesign.spec.grid import grid_points
+from rolldesign.model.vehicle import VehicleParams
+from rolldesign.sim.kernel import Batch, LoopSettings, plant_table, simulate_batch, simulate_reference
+from rolldesign.spec.schema import Spec
 
 ROOT = Path(__file__).resolve().parents[1]
 

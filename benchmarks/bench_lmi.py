@@ -1,4 +1,4 @@
-"""Time the LMIs of the sliding-mode design (rolldesign.lmi) and whole designs (rolldesign.slidingmode).
+"""Time the LMIs of the sliding-mode design (rolldesign.design.lmi) and whole designs (rolldesign.design.slidingmode).
 
     python benchmarks/bench_lmi.py [--repeat N]
 
@@ -22,11 +22,11 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from rolldesign import lmi
-from rolldesign import slidingmode as sm
-from rolldesign.grid import grid_points
-from rolldesign.loader import load_spec_text
-from rolldesign.models import VehicleParams, single_track
+from rolldesign.design import lmi
+from rolldesign.design import slidingmode as sm
+from rolldesign.spec.grid import grid_points
+from rolldesign.spec.loader import load_spec_text
+from rolldesign.model.vehicle import VehicleParams, single_track
 
 ROOT = Path(__file__).resolve().parents[1]
 POLES = (-16 + 2j, -16 - 2j, -600 + 2j, -600 - 2j)

@@ -39,7 +39,7 @@ from tests.test_runtime_support import (  # noqa: E402
     ARM_FLAGS, EXAMPLES, RUNTIME, RUNTIME_C, WARN, bank_spec, bundled_design, make_design, open_loop_trace,
     write_header,
 )
-from rolldesign.models import RollParams  # noqa: E402
+from rolldesign.model.vehicle import RollParams  # noqa: E402
 
 BANK_SIZES = (1, 8, 16, 32, 64)
 F_CPU_HZ = 168e6

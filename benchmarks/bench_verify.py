@@ -31,9 +31,9 @@ def main() -> int:
 
     import numpy as np
 
-    from rolldesign.design import design, spec_sha256
-    from rolldesign.loader import load_spec
-    from rolldesign.verify import run_verify
+    from rolldesign.design.compose import design, spec_sha256
+    from rolldesign.spec.loader import load_spec
+    from rolldesign.analysis.verify import run_verify
 
     ls = load_spec(Path(args.spec))
     spec = ls.spec
@@ -51,7 +51,7 @@ def main() -> int:
     import casadi  # noqa: F401
     import cma  # noqa: F401
 
-    from rolldesign.sim import Batch, LoopSettings, plant_table, simulate_batch, steering_inputs
+    from rolldesign.sim.kernel import Batch, LoopSettings, plant_table, simulate_batch, steering_inputs
 
     warm = steering_inputs([(spec.maneuvers[spec.design.maneuvers[0]], 1.0)], steering_ratio=1.0, time_step_s=1e-3,
                            duration_s=0.1)

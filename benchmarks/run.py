@@ -72,7 +72,7 @@ def workload_dict(name: str) -> dict:
 
 
 def spec_of(data: dict):
-    from rolldesign.spec import Spec
+    from rolldesign.spec.schema import Spec
 
     return Spec.model_validate_json(json.dumps(data))
 
@@ -144,11 +144,11 @@ class Recorder:
 def child_tune(name: str, repeat: int, n_pc: int, reference: str, peak: float) -> dict:
     import numpy as np
 
-    import rolldesign.gains as gains
+    import rolldesign.design.gains as gains
     from baselines import FLOPS_PER_STEP, python_control_peak
-    from rolldesign.grid import grid_points
-    from rolldesign.models import VehicleParams
-    from rolldesign.sim import Batch, LoopSettings, simulate_batch, simulate_reference
+    from rolldesign.spec.grid import grid_points
+    from rolldesign.model.vehicle import VehicleParams
+    from rolldesign.sim.kernel import Batch, LoopSettings, simulate_batch, simulate_reference
 
     spec = spec_of(workload_dict(name))
     veh = VehicleParams.from_spec(spec.vehicle)
@@ -244,10 +244,10 @@ def child_scaling() -> dict:
     """Fast-path synthesis time against grid size, maneuvers and speeds (W2's design set)."""
     import numpy as np
 
-    import rolldesign.gains as gains
+    import rolldesign.design.gains as gains
     from bench_gains import ALL_MANEUVERS, large_dict
-    from rolldesign.grid import grid_points
-    from rolldesign.models import VehicleParams
+    from rolldesign.spec.grid import grid_points
+    from rolldesign.model.vehicle import VehicleParams
 
     rec = Recorder(gains.simulate_batch)
     gains.simulate_batch = rec

@@ -7,7 +7,7 @@ sliding-mode law, beside the paper's values; and the sensitivity to the choices 
     python docs/lmi_table1.py path/to/spec.yaml
 
 This is the documented script until `rolldesign simulate` exists; the work is done by the library
-function rolldesign.slidingmode.paper_step_test.
+function rolldesign.design.slidingmode.paper_step_test.
 """
 
 from __future__ import annotations
@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from rolldesign import slidingmode as sm
-from rolldesign.loader import load_spec, load_spec_text
+from rolldesign.design import slidingmode as sm
+from rolldesign.spec.loader import load_spec, load_spec_text
 
 ROOT = Path(__file__).resolve().parents[1]
 

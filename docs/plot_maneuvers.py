@@ -17,17 +17,17 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 
-from rolldesign.gains import tune_gains  # noqa: E402
-from rolldesign.grid import grid_points  # noqa: E402
-from rolldesign.maneuvers import maneuver_end_time, steering_wheel_deg  # noqa: E402
-from rolldesign.models import VehicleParams  # noqa: E402
-from rolldesign.sim import Batch, LoopSettings, plant_table, steering_inputs, trace_reference  # noqa: E402
-from rolldesign.spec import Spec  # noqa: E402
+from rolldesign.design.gains import tune_gains  # noqa: E402
+from rolldesign.spec.grid import grid_points  # noqa: E402
+from rolldesign.sim.maneuvers import maneuver_end_time, steering_wheel_deg  # noqa: E402
+from rolldesign.model.vehicle import VehicleParams  # noqa: E402
+from rolldesign.sim.kernel import Batch, LoopSettings, plant_table, steering_inputs, trace_reference  # noqa: E402
+from rolldesign.spec.schema import Spec  # noqa: E402
 
 DOCS = Path(__file__).resolve().parent
 ROOT = DOCS.parent
 AMPLITUDE_DEG = 90.0
-PROFILES = {  # name: spec.maneuvers entry (defaults of rolldesign.spec unless stated)
+PROFILES = {  # name: spec.maneuvers entry (defaults of rolldesign.spec.schema unless stated)
     "step_steer (0.3 s ramp, from t = 0)": {"type": "step_steer", "start_time_s": 0.0, "ramp_time_s": 0.3},
     "sine (0.5 Hz, 1 period)": {"type": "sine"},
     "elk (reconstructed Fig. 4)": {"type": "elk"},

@@ -75,7 +75,7 @@ import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import SpecError
+from rolldesign.errors import SpecError
 
 # Names this module gives its staging entries: ".N.new-<16 hex>", ".N.old-<16 hex>", ".F.tmp-<16 hex>".
 _LEFTOVER_RE = re.compile(r"^\.(?P<unit>.+)\.(?P<kind>new|old|tmp)-[0-9a-f]{16}$", re.DOTALL)
@@ -753,7 +753,7 @@ def check_artifacts(files: dict[str, str], out_dir: Path, *, judge=None, max_dif
     out_dir : Path
     judge : callable, optional
         ``judge(rel, on_disk, expected) -> None | str``: None when the two mean the same (the
-        comparison by meaning of ``rolldesign.golden``), else the reason, one or more lines.
+        comparison by meaning of ``rolldesign.emit.golden``), else the reason, one or more lines.
         Default: byte-exact.
     max_diff_lines : int
         The unified diff of a stale file is cut after this many lines.

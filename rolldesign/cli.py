@@ -19,8 +19,8 @@ from typing import List, Optional
 
 import typer
 
-from . import __version__
-from .errors import RolldesignError, SpecError
+from rolldesign import __version__
+from rolldesign.errors import RolldesignError, SpecError
 
 CONTEXT = {"help_option_names": ["-h", "--help"]}
 
@@ -105,7 +105,7 @@ def _run(fn):
 
 def _load_all(paths: list[Path]):
     """Load every spec, reporting the problems of all of them at once."""
-    from .loader import load_spec
+    from rolldesign.spec.loader import load_spec
 
     loaded, problems = [], []
     for p in paths:
@@ -133,7 +133,7 @@ def _load_all(paths: list[Path]):
 def _locate(exc: RolldesignError, ls) -> None:
     """Design stages know the spec, not its file: name it (several specs may be built), and the
     line of a key path they name."""
-    from .checks import line_of
+    from rolldesign.spec.checks import line_of
 
     exc.problems = tuple(p if p.file else dataclasses.replace(
         p, file=ls.source_name, line=p.line or (line_of(ls.lines, p.path) if p.path else None))
@@ -142,7 +142,7 @@ def _locate(exc: RolldesignError, ls) -> None:
 
 def _design_located(ls):
     """``design.design`` of a loaded spec, its errors located in the spec's file."""
-    from .design import design
+    from rolldesign.design.compose import design
 
     try:
         return design(ls.spec, source_name=ls.source_name)
@@ -153,7 +153,7 @@ def _design_located(ls):
 
 def _verify_located(d, ls):
     """``verify.run_verify`` of a design with a progress bar, its errors located in the spec's file."""
-    from .verify import run_verify
+    from rolldesign.analysis.verify import run_verify
 
     try:
         with _Progress(f"{d.spec.name}: verify") as prog:
@@ -165,8 +165,8 @@ def _verify_located(d, ls):
 
 def _build(paths: list[Path]):
     """``({relative path: text}, {unit N: NoiseModel})`` of every spec."""
-    from .emit import emit_all
-    from .emit.noise import noise_model
+    from rolldesign.emit import emit_all
+    from rolldesign.emit.noise import noise_model
 
     files: dict[str, str] = {}
     models = {}
@@ -194,8 +194,8 @@ def synth(
     """
 
     def body():
-        from .artifacts import read_existing, write_artifacts
-        from .golden import unit_within_noise
+        from rolldesign.artifacts import read_existing, write_artifacts
+        from rolldesign.emit.golden import unit_within_noise
 
         files, models = _build(_spec_paths(specs))
         # A unit whose files on disk mean the same (differ only by floating-point noise: another
@@ -238,8 +238,8 @@ def check(
     """
 
     def body():
-        from .artifacts import check_artifacts
-        from .golden import compare
+        from rolldesign.artifacts import check_artifacts
+        from rolldesign.emit.golden import compare
 
         if exact and rtol is not None:
             raise SpecError("--exact and --rtol contradict each other: give one")
@@ -307,20 +307,20 @@ def harden(
 
         import yaml
 
-        from .artifacts import remove_units, write_artifacts
-        from .harden import harden as run_harden
-        from .loader import load_spec
+        from rolldesign.artifacts import remove_units, write_artifacts
+        from rolldesign.design.harden import harden as run_harden
+        from rolldesign.spec.loader import load_spec
 
         (ls,) = _load_all([spec])
         new_name = name or f"{ls.spec.name}_hardened"
-        from .checks import name_problems
+        from rolldesign.spec.checks import name_problems
 
         problems = name_problems(new_name)
         if problems:
             raise SpecError(f"the hardened spec's name {new_name!r} {problems[0]}; give another with --name")
         staging_dir = f"{new_name}.corpus"
 
-        from .harden import law_threshold
+        from rolldesign.design.harden import law_threshold
 
         _, unit, key = law_threshold(ls.spec)
 
@@ -408,15 +408,15 @@ def init(
     """
 
     def body():
-        from .artifacts import write_artifacts
-        from .loader import init_spec_text
+        from rolldesign.artifacts import write_artifacts
+        from rolldesign.spec.loader import init_spec_text
 
         if path.exists() and not force:
             raise SpecError(f"{path}: already exists (use --force to overwrite)")
         text = init_spec_text()
         # Name the vehicle after the file (specs/my_car.yaml -> my_car) when that is a valid
         # name: the example's own name would collide with the bundled spec's artifacts.
-        from .checks import name_problems
+        from rolldesign.spec.checks import name_problems
 
         stem = path.stem
         if not name_problems(stem):
@@ -457,8 +457,8 @@ class _Progress:
 
 def _controller_choices(names: Optional[List[str]], sliding_table: str, sliding_model: str, design):
     """--controller values (repeatable, comma-separated allowed) -> ControllerChoice tuple."""
-    from .controllers import KINDS, ControllerChoice
-    from .simulate import default_controllers
+    from rolldesign.sim.controllers import KINDS, ControllerChoice
+    from rolldesign.analysis.simulate import default_controllers
 
     if not names:
         return tuple(ControllerChoice(c.kind, sliding_table, sliding_model) for c in default_controllers(design))
@@ -516,10 +516,10 @@ def simulate(
     def body():
         import math
 
-        from .artifacts import write_artifacts
-        from .controllers import Sensors
-        from .models import RollParams
-        from . import simulate as sim_mod
+        from rolldesign.artifacts import write_artifacts
+        from rolldesign.sim.controllers import Sensors
+        from rolldesign.model.vehicle import RollParams
+        from rolldesign.analysis import simulate as sim_mod
 
         (ls,) = _load_all([spec])
         base = sim_mod.default_truth(ls.spec)
@@ -538,7 +538,7 @@ def simulate(
         if monte_carlo:
             with _Progress(f"Monte Carlo x{monte_carlo}") as prog:
                 mc = sim_mod.monte_carlo(d, case, sensors, monte_carlo, progress=prog)
-        from .plots import simulation_plots
+        from rolldesign.analysis.plots import simulation_plots
 
         name = d.spec.name
         prefix = f"simulate_{maneuver}"
@@ -589,8 +589,8 @@ def report(
     def body():
         import math
 
-        from .artifacts import write_artifacts
-        from . import report as rep
+        from rolldesign.artifacts import write_artifacts
+        from rolldesign.analysis import report as rep
 
         files = {}
         for ls in _load_all(_spec_paths(specs)):
@@ -648,8 +648,8 @@ def verify(
     """
 
     def body():
-        from .artifacts import write_artifacts
-        from .verify import CONTROLLED, summary_table, verify_files, worst_input_files
+        from rolldesign.artifacts import write_artifacts
+        from rolldesign.analysis.verify import CONTROLLED, summary_table, verify_files, worst_input_files
 
         (ls,) = _load_all([spec])
         result = _verify_located(_design_located(ls), ls)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from rolldesign.models import RollParams, VehicleParams
+from rolldesign.model.vehicle import RollParams, VehicleParams
 
 ROOT = Path(__file__).resolve().parents[1]
 

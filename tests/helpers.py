@@ -42,8 +42,8 @@ def spec_text(name: str, *, overrides: dict | None = None, no_design: bool = Fal
 
 @functools.lru_cache(maxsize=None)
 def _design_cached(name: str, overrides_json: str, no_design: bool, no_sliding: bool):
-    from rolldesign.design import design
-    from rolldesign.loader import load_spec_text
+    from rolldesign.design.compose import design
+    from rolldesign.spec.loader import load_spec_text
 
     text = spec_text(name, overrides=json.loads(overrides_json), no_design=no_design, no_sliding=no_sliding)
     ls = load_spec_text(text, f"specs/{name}.yaml")

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from rolldesign.errors import SpecError
-from rolldesign.models import RollParams
-from rolldesign.sim import (Batch, LoopSettings, plant_table, roll_ltr_decision, simulate_batch, simulate_reference,
+from rolldesign.model.vehicle import RollParams
+from rolldesign.sim.kernel import (Batch, LoopSettings, plant_table, roll_ltr_decision, simulate_batch, simulate_reference,
                             steering_inputs, trace_reference)
-from rolldesign.spec import Elk, Sine, SineWithDwell, StepSteer
+from rolldesign.spec.schema import Elk, Sine, SineWithDwell, StepSteer
 
 from .conftest import TABLE2
 from .helpers import assert_fast_matches_reference, spec_text
@@ -47,7 +47,7 @@ def _batch(n_inputs: int, n_plants: int, gains=(0.0, 300.0, 1280.0, 4000.0), spe
 
 # --------------------------------------------------------------------------- spec
 def _load(activation: dict):
-    from rolldesign.loader import load_spec_text
+    from rolldesign.spec.loader import load_spec_text
 
     return load_spec_text(spec_text("mmst_table2", overrides={"controller": {"activation": activation}}),
                           "specs/x.yaml").spec
@@ -57,7 +57,7 @@ def test_spec_defaults_and_keys():
     a = _load({"law": "roll_ltr"}).controller.activation
     assert (a.law, a.on_level, a.off_level, a.min_on_time_s) == ("roll_ltr", 0.6, 0.4, 0.2)
     assert a.min_on_samples(0.001) == 200 and a.min_on_samples(0.003) == 67
-    from rolldesign.loader import load_spec_text
+    from rolldesign.spec.loader import load_spec_text
 
     plain = load_spec_text(spec_text("mmst_table2"), "specs/x.yaml").spec
     assert plain.controller.activation.law == "accel_threshold"
@@ -216,8 +216,8 @@ def test_roll_ltr_cannot_be_ridden_below_threshold(plants):
 def test_bisection_with_roll_ltr():
     """tune_gains with the law: the gains hold the limit over the design set under roll_ltr
     (re-simulated with the reference), the default-law gains of the same spec differ."""
-    from rolldesign.design import design
-    from rolldesign.loader import load_spec_text
+    from rolldesign.design.compose import design
+    from rolldesign.spec.loader import load_spec_text
 
     over = {"uncertainty": {"cg_height_m": [0.5, 0.85]},
             "design": {"speeds_mps": [34.4]}}
@@ -229,7 +229,7 @@ def test_bisection_with_roll_ltr():
     g0 = [e.gain for e in d0.gains.entries]
     g1 = [e.gain for e in d1.gains.entries]
     assert all(e.feasible for e in d1.gains.entries) and g1 != g0
-    from rolldesign.gains import design_scenarios
+    from rolldesign.design.gains import design_scenarios
 
     scen, inputs, input_of = design_scenarios(roll)
     plants = plant_table(TABLE2, [e.point.params for e in d1.gains.entries])
@@ -249,10 +249,10 @@ def test_sampled_controllers_use_the_bank_roll_rate(kind):
     and the roll rate of the bank model (selected, or the robust gain's worst-case model) before
     the sample's advance, eq. (6) through models.ltr_row (an independent spelling); the on/off
     sequence is roll_ltr_decision's on it, and u = K a_m exactly while on."""
-    from rolldesign.closedloop import simulate as closed_loop_simulate
-    from rolldesign.controllers import ControllerChoice, SampledController, Sensors, robust_gain
-    from rolldesign.estimator import BankRunner
-    from rolldesign.models import ltr_row
+    from rolldesign.sim.closedloop import simulate as closed_loop_simulate
+    from rolldesign.sim.controllers import ControllerChoice, SampledController, Sensors, robust_gain
+    from rolldesign.design.estimator import BankRunner
+    from rolldesign.model.vehicle import ltr_row
 
     from .helpers import design_for
 
@@ -261,7 +261,7 @@ def test_sampled_controllers_use_the_bank_roll_rate(kind):
     sens = Sensors(noise_std_ay_mps2=0.05, noise_std_phi_rad=2e-4, seed=5)
     ctrl = SampledController(ControllerChoice(kind), d, sens, steps_per_sample=1)
     elk = d.spec.maneuvers["elk"]
-    from rolldesign.maneuvers import steering_wheel_deg
+    from rolldesign.sim.maneuvers import steering_wheel_deg
 
     def steer(t):
         return float(np.deg2rad(steering_wheel_deg(elk, np.array([t]), 90.0)[0])) / 18.0

@@ -1,4 +1,4 @@
-"""The global adversary (rolldesign.adversary) and its use by `verify`: reproducible from its seed,
+"""The global adversary (rolldesign.analysis.adversary) and its use by `verify`: reproducible from its seed,
 the worst input of a linear loop found to within a few % of its L1 bound (an analytic oracle), at
 least as bad as the design set, levers that hold when re-simulated by the independent numpy
 simulator (and "no gain holds" where the threshold binds), and `verify --save-worst` files in the
@@ -14,13 +14,13 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from rolldesign import adversary as adv
+from rolldesign.analysis import adversary as adv
 from rolldesign.cli import app
-from rolldesign.gains import certified_peak_ltr
-from rolldesign.models import single_track
-from rolldesign.recorded import limit_problems, parse_recorded
-from rolldesign.sim import Batch, LoopSettings, horizon_steps, plant_table, simulate_reference
-from rolldesign.verify import run_verify, summary_table, verify_json, worst_input_files
+from rolldesign.design.gains import certified_peak_ltr
+from rolldesign.model.vehicle import single_track
+from rolldesign.spec.recorded import limit_problems, parse_recorded
+from rolldesign.sim.kernel import Batch, LoopSettings, horizon_steps, plant_table, simulate_reference
+from rolldesign.analysis.verify import run_verify, summary_table, verify_json, worst_input_files
 
 from .helpers import design_for, spec_text
 

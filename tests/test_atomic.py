@@ -423,9 +423,9 @@ SYNTH_DRIVER = textwrap.dedent(r"""
 def test_sigkill_during_rolldesign_synth(tmp_path):
     """`rolldesign synth` in a subprocess, SIGKILLed after a random step of its write (or at a
     random instant): the artifacts are the previous ones or the new ones, byte for byte."""
-    from rolldesign.design import design
+    from rolldesign.design.compose import design
     from rolldesign.emit import emit_all
-    from rolldesign.loader import load_spec
+    from rolldesign.spec.loader import load_spec
 
     out, trace = tmp_path / "gen", tmp_path / "trace"
     spec = reduced_spec(tmp_path, mass=1300)

@@ -1,14 +1,14 @@
-"""rolldesign.closedloop: the RK4 simulator against python-control and closed forms."""
+"""rolldesign.sim.closedloop: the RK4 simulator against python-control and closed forms."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from rolldesign import closedloop
-from rolldesign.closedloop import simulate, uncontrolled
+from rolldesign.sim import closedloop
+from rolldesign.sim.closedloop import simulate, uncontrolled
 from rolldesign.errors import DesignError
-from rolldesign.models import RollParams, VehicleParams, single_track
+from rolldesign.model.vehicle import RollParams, VehicleParams, single_track
 
 # The LMI paper's vehicle (specs/lmi_bus.yaml), written out by hand.
 BUS = VehicleParams(m=1320.0, jxx=358.2, jzz=1268.0, lv=1.08, lh=1.26, t=1.5, cv=90320.0, ch=180600.0,

@@ -1,4 +1,4 @@
-"""rolldesign.controllers: the sampled controllers of `simulate`, against the estimator, the gain
+"""rolldesign.sim.controllers: the sampled controllers of `simulate`, against the estimator, the gain
 table and the sliding-mode step test they are built from."""
 
 from __future__ import annotations
@@ -8,12 +8,12 @@ import math
 import numpy as np
 import pytest
 
-from rolldesign import simulate as sm
-from rolldesign.closedloop import simulate as closed_loop_simulate
-from rolldesign.controllers import ControllerChoice, SampledController, Sensors, nearest_grid_index, robust_gain
+from rolldesign.analysis import simulate as sm
+from rolldesign.sim.closedloop import simulate as closed_loop_simulate
+from rolldesign.sim.controllers import ControllerChoice, SampledController, Sensors, nearest_grid_index, robust_gain
 from rolldesign.errors import SpecError
-from rolldesign.estimator import run_bank
-from rolldesign.models import RollParams
+from rolldesign.design.estimator import run_bank
+from rolldesign.model.vehicle import RollParams
 
 from .helpers import design_for
 
@@ -101,7 +101,7 @@ def test_controller_samples_at_the_estimator_rate_and_holds(mmst):
 def test_sliding_controller_is_the_lmi_papers_step_test():
     """On lmi_bus the sliding controller (scheduled table, the estimator's model: the only one)
     reproduces slidingmode.paper_step_test exactly; the robust-P variant its robust run."""
-    from rolldesign.slidingmode import paper_step_test
+    from rolldesign.design.slidingmode import paper_step_test
 
     d = design_for("lmi_bus")
     ref = paper_step_test(d.spec, sliding=d.sliding)

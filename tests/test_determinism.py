@@ -109,9 +109,9 @@ def test_same_bytes_in_another_environment(tmp_path, baseline):
 
 def test_shuffled_keys_in_process(tmp_path):
     """Many permutations, in process (no design stage: the estimator bank only, so it is cheap)."""
-    from rolldesign.design import design
+    from rolldesign.design.compose import design
     from rolldesign.emit import emit_all
-    from rolldesign.loader import load_spec_text
+    from rolldesign.spec.loader import load_spec_text
 
     doc = yaml.safe_load((ROOT / "specs" / "mmst_table2.yaml").read_text())
     doc.pop("design")

@@ -8,7 +8,7 @@ import typing
 
 from pydantic import BaseModel
 
-from rolldesign import spec as spec_mod
+from rolldesign.spec import schema as spec_mod
 
 from .helpers import ROOT
 

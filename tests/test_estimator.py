@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from rolldesign.estimator import EstimatorBank, run_bank, switch_decision, zoh
-from rolldesign.models import RollParams, roll_plane
+from rolldesign.design.estimator import EstimatorBank, run_bank, switch_decision, zoh
+from rolldesign.model.vehicle import RollParams, roll_plane
 
 from .conftest import TABLE2, TABLE2_H05
 
@@ -35,8 +35,8 @@ def test_zoh_against_python_control():
 
 
 def _bank(hs, ts=0.001, **kw):
-    from rolldesign.estimator import BankModel
-    from rolldesign.grid import GridPoint
+    from rolldesign.design.estimator import BankModel
+    from rolldesign.spec.grid import GridPoint
 
     models = []
     for i, h in enumerate(hs):

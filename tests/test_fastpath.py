@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 import yaml
 
-from rolldesign.gains import tune_gains, tune_gains_reference
-from rolldesign.grid import grid_points
-from rolldesign.models import VehicleParams
-from rolldesign.sim import Batch, LoopSettings, plant_table, simulate_batch, simulate_reference, steering_inputs
-from rolldesign.spec import Elk, Spec, StepSteer
+from rolldesign.design.gains import tune_gains, tune_gains_reference
+from rolldesign.spec.grid import grid_points
+from rolldesign.model.vehicle import VehicleParams
+from rolldesign.sim.kernel import Batch, LoopSettings, plant_table, simulate_batch, simulate_reference, steering_inputs
+from rolldesign.spec.schema import Elk, Spec, StepSteer
 
 from .conftest import TABLE2
 
@@ -62,7 +62,7 @@ def test_results_do_not_depend_on_the_lane_or_worker():
     """A scenario gives the same bits alone, in a small batch (one worker, partly filled lanes)
     and in a large one (two workers, lanes refilled and compacted as scenarios finish)."""
     hs = (0.5, 0.7, 0.85)
-    from rolldesign.models import RollParams
+    from rolldesign.model.vehicle import RollParams
 
     plants = plant_table(TABLE2, [RollParams(h=h, k=36000.0, c=5000.0) for h in hs])
     inputs = steering_inputs([(StepSteer(type="step_steer", start_time_s=0.0, ramp_time_s=0.3), 90.0),

@@ -12,12 +12,12 @@ import pytest
 import yaml
 
 from rolldesign.errors import DesignError
-from rolldesign.gains import (_monotonicity_warnings, certified_peak_ltr, closed_loop, design_scenarios, l1_norm,
+from rolldesign.design.gains import (_monotonicity_warnings, certified_peak_ltr, closed_loop, design_scenarios, l1_norm,
                               tune_gains)
-from rolldesign.grid import grid_points
-from rolldesign.models import RollParams, VehicleParams
-from rolldesign.sim import Batch, LoopSettings, plant_table, simulate_batch
-from rolldesign.spec import Spec
+from rolldesign.spec.grid import grid_points
+from rolldesign.model.vehicle import RollParams, VehicleParams
+from rolldesign.sim.kernel import Batch, LoopSettings, plant_table, simulate_batch
+from rolldesign.spec.schema import Spec
 
 ROOT = Path(__file__).resolve().parents[1]
 # MMST paper table (14), magnitudes (the paper prints -K), h = 0.50 .. 0.85.

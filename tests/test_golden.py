@@ -18,12 +18,12 @@ import pytest
 from typer.testing import CliRunner
 
 from rolldesign.cli import app
-from rolldesign.design import design
+from rolldesign.design.compose import design
 from rolldesign.emit import emit_all
 from rolldesign.emit.cformat import c_float
 from rolldesign.emit.noise import noise_model
-from rolldesign.golden import _COMMENT_RE, _code_literals, _strip_prefix, compare
-from rolldesign.loader import load_spec
+from rolldesign.emit.golden import _COMMENT_RE, _code_literals, _strip_prefix, compare
+from rolldesign.spec.loader import load_spec
 
 ROOT = Path(__file__).resolve().parents[1]
 SPECS = ("mmst_table2", "lmi_bus")

@@ -10,7 +10,7 @@ import yaml
 from typer.testing import CliRunner
 
 from rolldesign.cli import app
-from rolldesign.loader import load_spec
+from rolldesign.spec.loader import load_spec
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -91,8 +91,8 @@ def test_harden_refuses_a_bad_name(tmp_path, name):
 def test_verify_attacks_the_law_the_design_runs(tmp_path):
     """A roll_ltr design is verified against roll_ltr (not the |a_y| threshold law): the design
     set's worst peak that verify re-simulates is the one the bisection reported."""
-    from rolldesign.design import design
-    from rolldesign.verify import run_verify
+    from rolldesign.design.compose import design
+    from rolldesign.analysis.verify import run_verify
 
     spec = small_spec(tmp_path, extra={"controller": {"activation": {"law": "roll_ltr"}}})
     ls = load_spec(spec)
@@ -107,7 +107,7 @@ def test_verify_attacks_the_law_the_design_runs(tmp_path):
 
 
 def test_design_margin_holds_the_design_set_below_the_limit(tmp_path):
-    from rolldesign.design import design
+    from rolldesign.design.compose import design
 
     plain = load_spec(small_spec(tmp_path))
     (tmp_path / "m").mkdir()

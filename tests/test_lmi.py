@@ -1,4 +1,4 @@
-"""rolldesign.lmi: LMIs with closed-form answers, the status rule, the numpy re-check."""
+"""rolldesign.design.lmi: LMIs with closed-form answers, the status rule, the numpy re-check."""
 
 from __future__ import annotations
 
@@ -7,10 +7,10 @@ import warnings
 import numpy as np
 import pytest
 
-from rolldesign import lmi
+from rolldesign.design import lmi
 from rolldesign.errors import DesignError
-from rolldesign.grid import GridPoint
-from rolldesign.models import RollParams
+from rolldesign.spec.grid import GridPoint
+from rolldesign.model.vehicle import RollParams
 
 SETTINGS = lmi.SolverSettings(tol_gap_abs=1e-8, tol_gap_rel=1e-8, tol_feas=1e-8, max_iter=200, verify_fraction=0.5)
 GP = GridPoint(5, 1, 0, 0, RollParams(h=0.85, k=36000.0, c=5000.0))

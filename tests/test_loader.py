@@ -11,9 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from rolldesign import loader
+from rolldesign.spec import loader
 from rolldesign.errors import SpecError
-from rolldesign.loader import LoadedSpec, init_spec_text, load_spec, load_spec_text
+from rolldesign.spec.loader import LoadedSpec, init_spec_text, load_spec, load_spec_text
 
 ROOT = Path(__file__).resolve().parents[1]
 SPECS = sorted((ROOT / "specs").glob("*.yaml"))
@@ -244,7 +244,7 @@ def test_alias_bomb_is_rejected_fast():
     lines = ["a0: &a0 [lol, lol, lol, lol, lol, lol, lol, lol, lol, lol]"]
     for i in range(1, 10):
         lines.append(f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 10) + "]")
-    from rolldesign import loader
+    from rolldesign.spec import loader
 
     visits = [0]
     walk = loader._Builder._value

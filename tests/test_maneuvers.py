@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from rolldesign.maneuvers import maneuver_end_time, steering_wheel_deg
-from rolldesign.sim import steering_inputs
-from rolldesign.spec import DoubleLaneChange, Elk, Fishhook, JTurn, Sine, SineWithDwell, StepSteer
+from rolldesign.sim.maneuvers import maneuver_end_time, steering_wheel_deg
+from rolldesign.sim.kernel import steering_inputs
+from rolldesign.spec.schema import DoubleLaneChange, Elk, Fishhook, JTurn, Sine, SineWithDwell, StepSteer
 
 A = 90.0
 ALL = (

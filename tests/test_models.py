@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rolldesign.models import RollParams, ltr_row, roll_plane, single_track, static_roll_margin
+from rolldesign.model.vehicle import RollParams, ltr_row, roll_plane, single_track, static_roll_margin
 
 from .conftest import TABLE2, TABLE2_H05
 

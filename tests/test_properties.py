@@ -30,7 +30,7 @@ from typer.testing import CliRunner
 
 from rolldesign.cli import app
 from rolldesign.errors import SpecError
-from rolldesign.loader import LoadedSpec, load_spec_text
+from rolldesign.spec.loader import LoadedSpec, load_spec_text
 
 from .helpers import spec_dict
 

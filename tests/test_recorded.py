@@ -16,14 +16,14 @@ import pytest
 from pydantic import ValidationError
 from typer.testing import CliRunner
 
-from rolldesign import recorded
+from rolldesign.spec import recorded
 from rolldesign.cli import app
-from rolldesign.design import design, spec_sha256
+from rolldesign.design.compose import design, spec_sha256
 from rolldesign.errors import SpecError
-from rolldesign.gains import design_scenarios
-from rolldesign.loader import load_spec
-from rolldesign.maneuvers import maneuver_end_time, steering_wheel_deg
-from rolldesign.spec import Recorded, StepSteer, recorded_csv_text
+from rolldesign.design.gains import design_scenarios
+from rolldesign.spec.loader import load_spec
+from rolldesign.sim.maneuvers import maneuver_end_time, steering_wheel_deg
+from rolldesign.spec.schema import Recorded, StepSteer, recorded_csv_text
 
 SPEC = """\
 schema_version: 1

@@ -22,12 +22,14 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from rolldesign import checks, estimator, loader
+from rolldesign.spec import checks
+from rolldesign.design import estimator
+from rolldesign.spec import loader
 from rolldesign.artifacts import check_artifacts
-from rolldesign.loader import MAX_NODES
+from rolldesign.spec.loader import MAX_NODES
 from rolldesign.cli import app
 from rolldesign.errors import SpecError
-from rolldesign.loader import load_spec_text
+from rolldesign.spec.loader import load_spec_text
 
 from .helpers import spec_text
 
@@ -240,7 +242,8 @@ def test_enormous_cross_product_is_rejected_before_any_allocation(monkeypatch, t
     def boom(*a, **k):
         raise AssertionError("the grid was expanded")
 
-    from rolldesign import design, grid
+    from rolldesign.design import compose as design
+    from rolldesign.spec import grid
 
     for mod, fn in [(checks, "axis_values"), (grid, "axis_values"), (grid, "grid_points"), (design, "grid_points")]:
         monkeypatch.setattr(mod, fn, boom)
@@ -386,7 +389,7 @@ def test_bisection_that_cannot_bracket_is_a_design_error(tmp_path, previous):
 
 def test_gain_that_fails_its_recheck_is_a_design_error(tmp_path, previous, monkeypatch):
     """The re-simulation at the returned gain disagrees with the bisection (a numerical fault)."""
-    from rolldesign import gains
+    from rolldesign.design import gains
 
     out, before = previous
     real = gains._Evaluator.__call__
@@ -408,7 +411,7 @@ def test_gain_that_fails_its_recheck_is_a_design_error(tmp_path, previous, monke
 def test_loop_unstable_at_one_design_speed_is_a_design_error(tmp_path, previous, monkeypatch):
     """Certified criterion: the always-active loop of one grid point is unstable at one of the
     design speeds (a fault injected into its model): the point and the speed are named."""
-    from rolldesign import gains
+    from rolldesign.design import gains
 
     out, before = previous
     real = gains.closed_loop
@@ -425,7 +428,7 @@ def test_loop_unstable_at_one_design_speed_is_a_design_error(tmp_path, previous,
 
 
 def _nan_from_simulator(monkeypatch, plant: int):
-    from rolldesign import gains
+    from rolldesign.design import gains
 
     real = gains.simulate_batch
 
@@ -495,7 +498,7 @@ def test_a_solver_that_is_not_optimal_is_a_design_error(tmp_path, previous, monk
 ])
 def test_a_solver_answer_that_fails_the_numpy_recheck_is_a_design_error(tmp_path, previous, monkeypatch, fault,
                                                                        needle):
-    from rolldesign import lmi
+    from rolldesign.design import lmi
 
     out, before = previous
     real = lmi._solve
@@ -553,7 +556,7 @@ def test_stale_check_with_default_specs_suggests_plain_synth(tmp_path, monkeypat
 
 @pytest.fixture(scope="module")
 def emitted(tmp_path_factory):
-    from rolldesign.design import design
+    from rolldesign.design.compose import design
     from rolldesign.emit import emit_all
 
     ls = load_spec_text(spec_text("mmst_table2", no_design=True, no_sliding=True), "car.yaml")
@@ -585,7 +588,7 @@ JSON = "mmst_table2/mmst_table2.json"
 
 def _rtol(rtol: float):
     """The judge of `rolldesign check --rtol R` (every float within R of its own magnitude)."""
-    from rolldesign.golden import compare
+    from rolldesign.emit.golden import compare
 
     def judge(rel, on_disk, expected):
         c = compare(rel, on_disk, expected, None, rtol=rtol)
@@ -683,7 +686,7 @@ def test_a_nan_reaching_the_design_is_a_design_error_naming_the_point(tmp_path, 
 
     import numpy as np
 
-    from rolldesign import design as design_mod
+    from rolldesign.design import compose as design_mod
     from rolldesign.errors import DesignError
 
     real = design_mod.synthesize_bank
@@ -695,7 +698,7 @@ def test_a_nan_reaching_the_design_is_a_design_error_naming_the_point(tmp_path, 
         return dataclasses.replace(bank, models=bank.models[:2] + (bad,) + bank.models[3:])
 
     monkeypatch.setattr(design_mod, "synthesize_bank", poisoned)
-    from rolldesign.loader import load_spec_text
+    from rolldesign.spec.loader import load_spec_text
 
     ls = load_spec_text(spec_text("mmst_table2", no_design=True, no_sliding=True), "x.yaml")
     with pytest.raises(DesignError) as exc:
@@ -704,7 +707,7 @@ def test_a_nan_reaching_the_design_is_a_design_error_naming_the_point(tmp_path, 
 
 
 def test_design_speed_at_the_simulator_floor_is_a_spec_error_with_its_line(tmp_path):
-    from rolldesign.loader import load_spec_text
+    from rolldesign.spec.loader import load_spec_text
     from rolldesign.errors import SpecError
 
     text = spec_text("mmst_table2", overrides={"design": {"speeds_mps": [34.4, 0.5]}})

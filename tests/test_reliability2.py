@@ -21,12 +21,13 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from rolldesign import artifacts, gains
+from rolldesign import artifacts
+from rolldesign.design import gains
 from rolldesign.artifacts import write_artifacts
 from rolldesign.cli import app
 from rolldesign.emit.cformat import c_count, c_float
 from rolldesign.errors import DesignError, SpecError
-from rolldesign.loader import load_spec, load_spec_text
+from rolldesign.spec.loader import load_spec, load_spec_text
 
 from .helpers import ROOT, spec_text
 
@@ -85,7 +86,7 @@ def test_1_bisection_tolerance_below_the_gain_spacing_is_rejected_with_its_line(
 def test_1_the_bisection_loop_is_capped_even_for_a_spec_built_in_code(tmp_path, monkeypatch):
     """A Spec made without the loader (tolerance 1e-300): the loop stops after MAX_BISECTION_STEPS
     halvings instead of evaluating the same midpoint forever."""
-    from rolldesign.design import design
+    from rolldesign.design.compose import design
 
     ls = load_spec_text(spec_text("mmst_table2", overrides={"uncertainty": {"cg_height_m": [0.85]}}), "x.yaml")
     spec = ls.spec.model_copy(update={"design": ls.spec.design.model_copy(update={
@@ -206,7 +207,7 @@ def test_6_dwell_of_1e30_samples_is_an_input_error(tmp_path):
 def test_6_runtime_warnings_do_not_print_without_debug(tmp_path, monkeypatch):
     import warnings
 
-    from rolldesign import design as design_mod
+    from rolldesign.design import compose as design_mod
 
     def warn_then_fail(*a, **k):
         warnings.warn("overflow encountered in matmul", RuntimeWarning)

@@ -17,8 +17,8 @@ from typer.testing import CliRunner
 
 from rolldesign.cli import app
 from rolldesign.emit.jsonout import emit_json
-from rolldesign.plots import PANELS
-from rolldesign.report import PAPER_TABLE14, _fmt, _get
+from rolldesign.analysis.plots import PANELS
+from rolldesign.analysis.report import PAPER_TABLE14, _fmt, _get
 
 from .helpers import ROOT, design_for
 
@@ -200,7 +200,7 @@ def test_mmst_page_shows_table_14_beside_the_gains_and_the_elk_comparison(render
 
 
 def test_lmi_page_shows_table_1_beside_the_step_test(rendered):
-    from rolldesign.slidingmode import TABLE1_NO_CONTROL, TABLE1_ROWS, TABLE1_SLIDING, paper_step_test
+    from rolldesign.design.slidingmode import TABLE1_NO_CONTROL, TABLE1_ROWS, TABLE1_SLIDING, paper_step_test
 
     d = design_for("lmi_bus")
     ref = paper_step_test(d.spec, sliding=d.sliding)
@@ -214,7 +214,7 @@ def test_lmi_page_shows_table_1_beside_the_step_test(rendered):
 
 def test_report_without_gains_or_sliding_mode_says_so():
     """A spec without a design section: only the uncontrolled car, the sections say why."""
-    from rolldesign.report import render_html, report_content
+    from rolldesign.analysis.report import render_html, report_content
 
     d = design_for("mmst_table2", no_design=True)
     content = report_content(d, duration_s=0.5, monte_carlo_runs=0)
@@ -229,8 +229,8 @@ def test_report_shows_the_verify_result():
     inputs with the exact peaks of the VerifyResult, the verdict, and the worst-input plots."""
     import base64
 
-    from rolldesign.report import render_html, report_content
-    from rolldesign.verify import run_verify
+    from rolldesign.analysis.report import render_html, report_content
+    from rolldesign.analysis.verify import run_verify
 
     d = design_for("mmst_table2", overrides={"uncertainty": {"cg_height_m": [0.85]},
                                              "verify": {"intervals": 75, "smoothing_mps2": [1.0, 0.3]}})
@@ -250,7 +250,7 @@ def test_report_shows_the_verify_result():
 
 
 def test_report_without_verify_says_how_to_run_it():
-    from rolldesign.report import render_html, report_content
+    from rolldesign.analysis.report import render_html, report_content
 
     d = design_for("mmst_table2", overrides={"uncertainty": {"cg_height_m": [0.85]}})
     page = render_html(report_content(d, duration_s=0.5, monte_carlo_runs=0))

@@ -27,8 +27,8 @@ import scipy.linalg
 import scipy.signal
 
 from rolldesign.emit.cformat import c_float
-from rolldesign.estimator import BankRunner, run_bank
-from rolldesign.models import RollParams, single_track, yaw_moment_input
+from rolldesign.design.estimator import BankRunner, run_bank
+from rolldesign.model.vehicle import RollParams, single_track, yaw_moment_input
 
 from .test_runtime_support import (
     ARM_FLAGS, EXAMPLES, RUNTIME, RUNTIME_C, WARN, WARN_CXX, build_runtime_lib, gain_table,
@@ -286,11 +286,11 @@ class PythonController:
 
 
 def _closed_loop(des, true: RollParams, speed: float, controller_step):
-    """The project's closed-loop simulator (rolldesign.closedloop.simulate: RK4, controller
+    """The project's closed-loop simulator (rolldesign.sim.closedloop.simulate: RK4, controller
     sampled and held, braking speed dynamics) on the spec's elk at the steering limit, with the
     estimator-and-law ``controller_step(a_y, phi) -> (selected, u)`` fed seeded noisy sensors."""
-    from rolldesign.closedloop import simulate
-    from rolldesign.maneuvers import steering_wheel_deg
+    from rolldesign.sim.closedloop import simulate
+    from rolldesign.sim.maneuvers import steering_wheel_deg
 
     spec = des.spec
     elk = spec.maneuvers["elk"]
@@ -316,7 +316,7 @@ def _closed_loop(des, true: RollParams, speed: float, controller_step):
 
 @pytest.mark.parametrize("h", [0.62])  # off the grid
 def test_closed_loop_python_plant_with_c_controller(h, variant_libs):
-    """The Python plant (rolldesign.closedloop.simulate) driven by the C controller step by step
+    """The Python plant (rolldesign.sim.closedloop.simulate) driven by the C controller step by step
     reproduces the Python closed loop with the float32 reference controller bit for bit (every
     state, speed, LTR, brake force and selection), and the float64 controller's closed loop to
     within a peak-|LTR| difference of 1e-6 (selection timing may differ by a sample where two
@@ -437,7 +437,7 @@ class SmTables:
 
 
 def _constructed_tables(des, speeds, inverse_speed) -> SmTables:
-    """Tables built here, independent of rolldesign.slidingmode: K by pole placement, P from
+    """Tables built here, independent of rolldesign.design.slidingmode: K by pole placement, P from
     (A-BK)^T P + P (A-BK) = -I normalised to B^T P B = 1, input the yaw moment (B_M)."""
     veh = des.vehicle
     b = yaw_moment_input(veh)[:, None]
@@ -457,7 +457,7 @@ def _constructed_tables(des, speeds, inverse_speed) -> SmTables:
 
 
 def _design_tables(smd, table, n_models) -> SmTables:
-    """The tables of a rolldesign.slidingmode design, in the runtime's shape."""
+    """The tables of a rolldesign.design.slidingmode design, in the runtime's shape."""
     get = lambda f: np.array([[getattr(table.point(i, j), f) for j in range(table.n_speeds)]  # noqa: E731
                               for i in range(n_models)])
     sp = np.asarray(smd.speeds_mps, dtype=np.float64)
@@ -556,7 +556,7 @@ class SmLib:
 
 
 def _sm_law(t: SmTables, model, v, x, dtype):
-    """The firmware rule of rolldesign.slidingmode (surface_at, sliding_mode_command, times
+    """The firmware rule of rolldesign.design.slidingmode (surface_at, sliding_mode_command, times
     brake_force_per_input) in ``dtype`` and in the runtime's operation order (1/v from the
     tabulated inverses), on the float32-read inputs."""
     sp, inv = np.asarray(t.speeds, dtype=dtype), np.asarray(t.inverse, dtype=dtype)
@@ -644,9 +644,9 @@ def test_sliding_mode_command_on_constructed_tables(case, gen, tmp_path):
 def test_sliding_mode_command_equals_rolldesign_slidingmode(gen, tmp_path):
     """The generated header's own sliding-mode section (lmi_bus: the LMI paper's bus, scheduled
     and robust tables) bound with RD_SLIDING_CONFIG / _ROBUST, against the design stage's
-    firmware rule rolldesign.slidingmode.surface_at + sliding_mode_command, times
+    firmware rule rolldesign.design.slidingmode.surface_at + sliding_mode_command, times
     brake_force_per_input, in float64 on the design's unrounded tables: within the bound."""
-    from rolldesign import slidingmode
+    from rolldesign.design import slidingmode
 
     des = bundled_design("lmi_bus")
     smd = des.sliding
@@ -815,7 +815,7 @@ def _roll_c_run(lib, ay, phi):
 def _roll_python(des, ay, phi, dtype):
     """The float32 (or float64) Python emulation: BankRunner + controllers.RollLtrActivation, with
     the selected model's roll rate before this sample's advance, and the header's gain."""
-    from rolldesign.controllers import RollLtrActivation, ltr_weight_n
+    from rolldesign.sim.controllers import RollLtrActivation, ltr_weight_n
 
     act = des.spec.controller.activation
     pts = [m.point.params for m in des.bank.models]

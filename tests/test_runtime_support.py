@@ -6,7 +6,7 @@ fixed-step RK4 plant (single-track model with roll, MMST paper eq. (3)) to produ
 Designs: ``bundled_design`` runs the whole design of a committed spec (gain bisection and
 sliding mode included, under a second each). Variants of a spec that only change the estimator
 reuse the bundled gains (they do not depend on the estimator); other grids get a synthetic gain
-table (``synthetic_gains``, real ``rolldesign.gains`` types) of the right shape and magnitude.
+table (``synthetic_gains``, real ``rolldesign.design.gains`` types) of the right shape and magnitude.
 """
 
 from __future__ import annotations
@@ -24,9 +24,9 @@ import numpy as np
 import pytest
 import yaml
 
-from rolldesign.design import Design, design
-from rolldesign.models import RollParams, VehicleParams, single_track
-from rolldesign.spec import Spec
+from rolldesign.design.compose import Design, design
+from rolldesign.model.vehicle import RollParams, VehicleParams, single_track
+from rolldesign.spec.schema import Spec
 
 ROOT = Path(__file__).resolve().parents[1]
 RUNTIME = ROOT / "runtime"
@@ -96,7 +96,7 @@ def make_spec(d: dict) -> Spec:
 @functools.lru_cache(maxsize=None)
 def bundled_design(name: str) -> Design:
     """The full design of specs/<name>.yaml, as `rolldesign synth` computes it."""
-    from rolldesign.loader import load_spec
+    from rolldesign.spec.loader import load_spec
 
     return design(load_spec(ROOT / "specs" / f"{name}.yaml").spec, source_name=f"{name}.yaml")
 
@@ -111,8 +111,8 @@ def with_infeasible(des: Design, infeasible: tuple[int, ...]) -> Design:
 
 def synthetic_gains(des: Design):
     """Physical gains (N per m/s^2) growing with the CG height, of the magnitude of the MMST
-    paper's table (14) (220 at h = 0.5 m .. 1280 at 0.85 m), as a rolldesign.gains schedule."""
-    from rolldesign.gains import GainEntry, GainSchedule, Scenario
+    paper's table (14) (220 at h = 0.5 m .. 1280 at 0.85 m), as a rolldesign.design.gains schedule."""
+    from rolldesign.design.gains import GainEntry, GainSchedule, Scenario
 
     entries = tuple(
         GainEntry(point=pt, gain=max(50.0, 220.0 + (pt.params.h - 0.5) * 3030.0) + 0.37 * pt.index, feasible=True,

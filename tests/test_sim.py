@@ -11,11 +11,11 @@ import sys
 import numpy as np
 import pytest
 
-from rolldesign.gains import closed_loop
-from rolldesign.models import RollParams, single_track
-from rolldesign.sim import (MIN_SPEED_MPS, Batch, LoopSettings, plant_table, simulate_batch, simulate_reference,
+from rolldesign.design.gains import closed_loop
+from rolldesign.model.vehicle import RollParams, single_track
+from rolldesign.sim.kernel import (MIN_SPEED_MPS, Batch, LoopSettings, plant_table, simulate_batch, simulate_reference,
                             steering_inputs, trace_reference)
-from rolldesign.spec import Elk, SineWithDwell, StepSteer
+from rolldesign.spec.schema import Elk, SineWithDwell, StepSteer
 
 from .helpers import assert_fast_matches_reference
 
@@ -207,6 +207,6 @@ def test_bad_batches(plants):
 
 
 def test_numba_is_imported_lazily():
-    code = "import sys, rolldesign.sim, rolldesign.gains; print('numba' in sys.modules)"
+    code = "import sys, rolldesign.sim.kernel, rolldesign.design.gains; print('numba' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"

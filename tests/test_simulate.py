@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from rolldesign import simulate as sm
+from rolldesign.analysis import simulate as sm
 from rolldesign.cli import app
-from rolldesign.controllers import ControllerChoice, Sensors, robust_gain
-from rolldesign.models import RollParams
+from rolldesign.sim.controllers import ControllerChoice, Sensors, robust_gain
+from rolldesign.model.vehicle import RollParams
 
 from .helpers import ROOT, design_for
 
@@ -103,10 +103,10 @@ def test_linear_loop_agrees_with_python_control_forced_response(mmst):
     sample (ZOH), so it differs from the continuous loop by O(Ts): the error halves with Ts."""
     import control as ct
 
-    from rolldesign.estimator import synthesize_bank
-    from rolldesign.gains import closed_loop
-    from rolldesign.loader import load_spec_text
-    from rolldesign.models import single_track
+    from rolldesign.design.estimator import synthesize_bank
+    from rolldesign.design.gains import closed_loop
+    from rolldesign.spec.loader import load_spec_text
+    from rolldesign.model.vehicle import single_track
 
     from .helpers import spec_text
 
@@ -156,7 +156,7 @@ def test_cli_writes_csv_plots_and_prints_the_summary(tmp_path, mmst):
     assert "\x1b[" not in r.output  # no progress bar: stdout is not a terminal
     folder = out / "mmst_table2"
     names = sorted(p.name for p in folder.iterdir())
-    from rolldesign.plots import PANELS
+    from rolldesign.analysis.plots import PANELS
 
     assert names == sorted(["simulate_elk.csv", "simulate_elk_monte_carlo.csv"]
                            + [f"simulate_elk_{p}.png" for p in PANELS])
@@ -175,7 +175,7 @@ def test_cli_writes_csv_plots_and_prints_the_summary(tmp_path, mmst):
     assert [m["seed"] for m in mc] == ["5", "6"]
 
     # Same inputs, same bytes (plots included): nothing depends on the clock or the machine.
-    from rolldesign.plots import simulation_plots
+    from rolldesign.analysis.plots import simulation_plots
 
     case = sm.make_case(mmst.spec, "elk", duration_s=3.0)
     sens = Sensors(noise_std_ay_mps2=0.1, noise_std_phi_rad=math.radians(0.2), seed=5)

@@ -1,4 +1,4 @@
-"""rolldesign.slidingmode: the LMI paper's model and design, against closed forms, python-control
+"""rolldesign.design.slidingmode: the LMI paper's model and design, against closed forms, python-control
 and the paper's Table 1."""
 
 from __future__ import annotations
@@ -10,11 +10,11 @@ import math
 import numpy as np
 import pytest
 
-from rolldesign import slidingmode as sm
+from rolldesign.design import slidingmode as sm
 from rolldesign.errors import DesignError, SpecError
-from rolldesign.grid import grid_points
-from rolldesign.loader import load_spec_text
-from rolldesign.models import RollParams, VehicleParams, single_track, yaw_moment_input
+from rolldesign.spec.grid import grid_points
+from rolldesign.spec.loader import load_spec_text
+from rolldesign.model.vehicle import RollParams, VehicleParams, single_track, yaw_moment_input
 
 from .helpers import spec_text
 
@@ -252,7 +252,7 @@ def test_the_law_is_the_same_for_either_input_with_unit_surface():
     u = design("lmi_bus", {"sliding_mode": {"input": "brake_force"}})
     assert u.input_unit == "N" and u.brake_force_per_input == 1.0
     # Same closed loop A - B K, same LMI; K_u = -(2/T) K_M differs from the placed K_M by rounding
-    # only. (Without the tie-break of rolldesign.lmi this moved S by 5e-4.)
+    # only. (Without the tie-break of rolldesign.design.lmi this moved S by 5e-4.)
     for pm, pu in zip(m.scheduled.points, u.scheduled.points):
         np.testing.assert_allclose(pm.s_row, -pu.s_row, rtol=1e-5, atol=1e-7)
         np.testing.assert_allclose(m.brake_force_per_input * pm.eq_row, pu.eq_row, rtol=1e-5)

@@ -8,7 +8,7 @@ from __future__ import annotations
 import pytest
 
 from rolldesign.errors import SpecError
-from rolldesign.loader import load_spec_text
+from rolldesign.spec.loader import load_spec_text
 
 # A valid spec with known line numbers (the mmst_table2 vehicle); each case edits one place.
 BASE = """\

@@ -17,8 +17,8 @@ from typer.testing import CliRunner
 
 from rolldesign.cli import app
 from rolldesign.errors import SpecError
-from rolldesign.gains import certified_peak_ltr
-from rolldesign.verify import run_verify, summary_table, verify_files
+from rolldesign.design.gains import certified_peak_ltr
+from rolldesign.analysis.verify import run_verify, summary_table, verify_files
 
 from .helpers import ROOT, design_for, spec_dict, spec_text
 
@@ -189,7 +189,7 @@ def test_verify_section_is_validated(tmp_path):
 
 
 def test_casadi_is_imported_only_by_verify():
-    code = "import sys, rolldesign.cli, rolldesign.design, rolldesign.verify; print('casadi' in sys.modules)"
+    code = "import sys, rolldesign.cli, rolldesign.design.compose, rolldesign.analysis.verify; print('casadi' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
     assert out.stdout.strip() == "False"
 
@@ -206,8 +206,8 @@ def lmi_sliding():
 
 
 def _sliding_exact(d, c, duration_s):
-    from rolldesign.closedloop import simulate
-    from rolldesign.slidingmode import sliding_mode_controller
+    from rolldesign.sim.closedloop import simulate
+    from rolldesign.design.slidingmode import sliding_mode_controller
 
     spec = d.spec
     return simulate(d.vehicle, c.point.params, speed_mps=c.speed_mps,
@@ -218,9 +218,9 @@ def _sliding_exact(d, c, duration_s):
 
 
 def test_sliding_at_least_as_bad_as_its_design_set(lmi_sliding):
-    from rolldesign.closedloop import simulate
-    from rolldesign.maneuvers import steering_wheel_deg
-    from rolldesign.slidingmode import sliding_mode_controller
+    from rolldesign.sim.closedloop import simulate
+    from rolldesign.sim.maneuvers import steering_wheel_deg
+    from rolldesign.design.slidingmode import sliding_mode_controller
 
     d, res = lmi_sliding
     (c,) = res.cases
@@ -275,8 +275,8 @@ def test_sliding_ocp_tables_follow_surface_at(rule):
     linear in 1/v or v between the design speeds, clamped outside."""
     import casadi as ca
 
-    from rolldesign.slidingmode import surface_at
-    from rolldesign.verify import _SlidingLaw
+    from rolldesign.design.slidingmode import surface_at
+    from rolldesign.analysis.verify import _SlidingLaw
 
     d = design_for("lmi_bus", overrides={"sliding_mode": {"speed_interpolation": rule}})
     law = _SlidingLaw.of(d.sliding, 0)

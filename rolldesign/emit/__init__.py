@@ -5,9 +5,9 @@ Nothing here writes files (artifacts.py does); the same Design always gives the 
 
 from __future__ import annotations
 
-from ..design import Design
-from .header import emit_header
-from .jsonout import emit_json
+from rolldesign.design.compose import Design
+from rolldesign.emit.header import emit_header
+from rolldesign.emit.jsonout import emit_json
 
 
 def emit_all(d: Design) -> dict[str, str]:

@@ -13,11 +13,11 @@ import functools
 
 import jinja2
 
-from .. import __version__
-from ..design import Design
-from ..spec import SCHEMA_VERSION
-from .cformat import Naming, c_comment_text, c_count, c_float, c_string
-from .jsonout import gain_sign_factor
+from rolldesign import __version__
+from rolldesign.design.compose import Design
+from rolldesign.spec.schema import SCHEMA_VERSION
+from rolldesign.emit.cformat import Naming, c_comment_text, c_count, c_float, c_string
+from rolldesign.emit.jsonout import gain_sign_factor
 
 
 @functools.lru_cache(maxsize=1)
@@ -87,7 +87,7 @@ def _gains_context(d: Design, nm: Naming, scalar: str) -> dict | None:
         )
     act = d.spec.controller.activation
     roll = act.law == "roll_ltr"
-    from ..controllers import ltr_weight_n
+    from rolldesign.sim.controllers import ltr_weight_n
 
     return {
         "rows": rows,
@@ -132,7 +132,7 @@ def build_context(d: Design) -> dict:
         "sliding": None,
     }
     if d.sliding is not None:
-        from .sliding import sliding_header_context
+        from rolldesign.emit.sliding import sliding_header_context
 
         ctx["sliding"] = sliding_header_context(d, nm, scalar)
     return ctx

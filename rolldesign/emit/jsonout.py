@@ -12,10 +12,10 @@ from typing import Any
 
 import numpy as np
 
-from .. import __version__
-from ..design import Design
-from ..models import ROLL_STATE_NAMES, STATE_NAMES, STATE_UNITS
-from ..spec import SCHEMA_VERSION
+from rolldesign import __version__
+from rolldesign.design.compose import Design
+from rolldesign.model.vehicle import ROLL_STATE_NAMES, STATE_NAMES, STATE_UNITS
+from rolldesign.spec.schema import SCHEMA_VERSION
 
 
 def gain_sign_factor(d: Design) -> float:
@@ -81,7 +81,7 @@ def _vehicle(d: Design) -> dict[str, Any]:
 
 
 def _grid(d: Design) -> dict[str, Any]:
-    from ..grid import grid_axes
+    from rolldesign.spec.grid import grid_axes
 
     hs, ks, cs = grid_axes(d.spec)
     return {
@@ -154,7 +154,7 @@ def _gains(d: Design) -> dict[str, Any]:
         )
     act = d.spec.controller.activation
     roll = act.law == "roll_ltr"
-    from ..controllers import ltr_weight_n
+    from rolldesign.sim.controllers import ltr_weight_n
 
     activation: dict[str, Any] = {"law": act.law}
     if roll:
@@ -189,7 +189,7 @@ def build_json(d: Design) -> dict[str, Any]:
     if d.gains is not None:
         out["gains"] = _gains(d)
     if d.sliding is not None:
-        from .sliding import sliding_json
+        from rolldesign.emit.sliding import sliding_json
 
         out["sliding_mode"] = sliding_json(d)
     return out

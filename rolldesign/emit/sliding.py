@@ -8,9 +8,9 @@ from typing import Any
 
 import numpy as np
 
-from ..design import Design
-from .cformat import Naming, c_comment_text, c_float
-from .jsonout import _mat, _num, _vec
+from rolldesign.design.compose import Design
+from rolldesign.emit.cformat import Naming, c_comment_text, c_float
+from rolldesign.emit.jsonout import _mat, _num, _vec
 
 
 def _row(v, scalar: str) -> str:

@@ -1,5 +1,5 @@
 """Physical and cross-field checks of a schema-valid spec (the last step of loading, after
-``rolldesign.spec`` has validated types and ranges and before any design stage runs).
+``rolldesign.spec.schema`` has validated types and ranges and before any design stage runs).
 
 Everything the schema cannot say alone lives here: C-safe names, ordered grid axes, exact ranges,
 caps on the bank size computed from axis lengths before anything is expanded, static roll
@@ -14,9 +14,9 @@ import math
 import re
 from collections.abc import Mapping
 
-from .errors import Problem
-from . import spec as spec_mod
-from .spec import (MAX_AXIS_VALUES, MAX_BANK_SIZE, MAX_BISECTION_STEPS, MAX_C_COUNT, MAX_ROLL_TIME_CONSTANT_S,
+from rolldesign.errors import Problem
+from rolldesign.spec import schema as spec_mod
+from rolldesign.spec.schema import (MAX_AXIS_VALUES, MAX_BANK_SIZE, MAX_BISECTION_STEPS, MAX_C_COUNT, MAX_ROLL_TIME_CONSTANT_S,
                    MAX_SIM_STEPS, MIN_SAMPLE_TIME_S, SCHEMA_VERSION, AxisRange, Spec, axis_range_is_exact, axis_values)
 
 # C99 + C11 + C23 keywords and C++ (through C++20) keywords and alternative tokens: the name

@@ -6,8 +6,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .models import RollParams
-from .spec import Spec, axis_values
+from rolldesign.model.vehicle import RollParams
+from rolldesign.spec.schema import Spec, axis_values
 
 
 @dataclass(frozen=True)

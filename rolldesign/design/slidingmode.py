@@ -27,12 +27,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import lmi
-from .closedloop import ClosedLoopResult, Controller, rms, simulate, uncontrolled
-from .errors import DesignError, Problem, SpecError
-from .grid import GridPoint, grid_points, worst_case_index
-from .models import RollParams, SingleTrack, VehicleParams, single_track, yaw_moment_input
-from .spec import Spec
+from rolldesign.design import lmi
+from rolldesign.sim.closedloop import ClosedLoopResult, Controller, rms, simulate, uncontrolled
+from rolldesign.errors import DesignError, Problem, SpecError
+from rolldesign.spec.grid import GridPoint, grid_points, worst_case_index
+from rolldesign.model.vehicle import RollParams, SingleTrack, VehicleParams, single_track, yaw_moment_input
+from rolldesign.spec.schema import Spec
 
 # Table 1 of the LMI paper: RMS over the 0..3 s step test (144 km/h, 40 deg steering-wheel step at 1 s).
 TABLE1_ROWS = ("roll angle (rad)", "roll rate (rad/s)", "LTR", "yaw rate (rad/s)", "sideslip (rad)")
@@ -675,7 +675,7 @@ def paper_step_test(spec: Spec, *, sliding: SlidingModeDesign | None = None) -> 
     -------
     PaperStepTest
     """
-    from .maneuvers import steering_wheel_deg  # the maneuver profiles of the design set
+    from rolldesign.sim.maneuvers import steering_wheel_deg  # the maneuver profiles of the design set
 
     if spec.design is None:
         raise SpecError((Problem("the step test needs a `design` section (maneuver, duration, time step)",

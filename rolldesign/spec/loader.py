@@ -1,12 +1,12 @@
 """Reading a spec (the first stage of the pipeline): file bytes -> safe YAML -> Python values with a
-key-path -> line map -> the pydantic schema of ``rolldesign.spec`` -> the physical checks of
-``rolldesign.checks`` -> a ``LoadedSpec`` the rest of the compiler trusts.
+key-path -> line map -> the pydantic schema of ``rolldesign.spec.schema`` -> the physical checks of
+``rolldesign.spec.checks`` -> a ``LoadedSpec`` the rest of the compiler trusts.
 
 Every input problem becomes a ``rolldesign.errors.Problem`` carrying the file, the line and the
 dotted key path, and all problems of a stage are raised together in one ``SpecError``. The stages
 are: the file itself (missing, too large, not UTF-8 text), YAML (syntax, duplicate keys, tags,
 alias expansion), the recorded steering files that ``recorded`` maneuvers name (read here,
-parsed by ``rolldesign.recorded``; their samples are put into the values the schema validates, so
+parsed by ``rolldesign.spec.recorded``; their samples are put into the values the schema validates, so
 the ``Spec`` carries them and no later stage reads a file), the schema (types, ranges, unknown and
 missing keys) and physical sense (with the recorded samples against the steering limits). A
 later stage runs only when the earlier ones found nothing, because its messages would be noise
@@ -35,9 +35,10 @@ from pathlib import Path
 import yaml
 from pydantic import BaseModel, ValidationError
 
-from . import checks, recorded
-from .errors import Problem, SpecError
-from .spec import LOADER_FILLED, Recorded, Spec
+from rolldesign.spec import checks
+from rolldesign.spec import recorded
+from rolldesign.errors import Problem, SpecError
+from rolldesign.spec.schema import LOADER_FILLED, Recorded, Spec
 
 # A spec is a few kB; the cap bounds what we read from a wrong path (a log file, /dev/zero).
 MAX_FILE_BYTES = 1 << 20

@@ -5,7 +5,7 @@ until the worst peak |LTR_d| over the design set is at the limit (paper (12), se
 Two criteria, both reported for every gain (``design.criterion`` picks the one bisected):
 
 ``simulation``
-    The worst peak |LTR_d| over the design set simulated by ``rolldesign.sim`` (threshold,
+    The worst peak |LTR_d| over the design set simulated by ``rolldesign.sim.kernel`` (threshold,
     saturation and speed law included): every maneuver of ``design.maneuvers`` at every fraction
     of the steering limit, entered at every design speed. This is the paper's reading.
 ``certified``
@@ -36,11 +36,11 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from .errors import DesignError, SpecError
-from .grid import GridPoint
-from .models import RollParams, VehicleParams, single_track
-from .spec import MAX_BISECTION_STEPS
-from .sim import (MIN_SPEED_MPS, Batch, LoopSettings, PlantTable, SteeringInputs, plant_table, simulate_batch,
+from rolldesign.errors import DesignError, SpecError
+from rolldesign.spec.grid import GridPoint
+from rolldesign.model.vehicle import RollParams, VehicleParams, single_track
+from rolldesign.spec.schema import MAX_BISECTION_STEPS
+from rolldesign.sim.kernel import (MIN_SPEED_MPS, Batch, LoopSettings, PlantTable, SteeringInputs, plant_table, simulate_batch,
                   simulate_reference, steering_inputs)
 
 __all__ = [

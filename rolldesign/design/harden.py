@@ -19,9 +19,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .design import Design, design
-from .errors import DesignError
-from .spec import Recorded, Spec, recorded_csv_text
+from rolldesign.design.compose import Design, design
+from rolldesign.errors import DesignError
+from rolldesign.spec.schema import Recorded, Spec, recorded_csv_text
 
 CONTROLLED = ("proportional", "robust", "sliding")
 

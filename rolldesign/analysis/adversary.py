@@ -1,10 +1,10 @@
 """Global adversarial steering search on the batched simulator, the first stage of `rolldesign
-verify` (before the IPOPT refinement of ``rolldesign.verify``): for many (grid point, speed, gain)
+verify` (before the IPOPT refinement of ``rolldesign.analysis.verify``): for many (grid point, speed, gain)
 cases at once, structured families of admissible steering inputs and CMA-ES over a perturbation
 of the best of them, every input scored by its exact peak |LTR_d| from ``sim.simulate_batch``;
 and the lever of an input that breaks the limit (the gain that would hold it, or what binds).
 
-The search space is that of the OCP of ``rolldesign.verify``: road-wheel angles delta at the nodes
+The search space is that of the OCP of ``rolldesign.analysis.verify``: road-wheel angles delta at the nodes
 ``t_k = k T / N`` (``verify.horizon_s``, ``verify.intervals``), linear in between and held after
 T, from straight driving (delta_0 = 0), with ``|delta| <= delta_max`` and
 ``|delta_k+1 - delta_k| <= r_max (t_k+1 - t_k)`` (the steering-wheel limits divided by the
@@ -62,8 +62,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .models import SingleTrack
-from .sim import Batch, LoopSettings, PlantTable, SteeringInputs, simulate_batch
+from rolldesign.model.vehicle import SingleTrack
+from rolldesign.sim.kernel import Batch, LoopSettings, PlantTable, SteeringInputs, simulate_batch
 
 __all__ = ["SearchSpace", "SearchCase", "Candidate", "SearchResult", "Lever", "case_seed", "project",
            "steering_rows", "exact_peaks", "global_search", "levers", "near_threshold_time", "distinct",

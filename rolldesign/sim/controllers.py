@@ -48,10 +48,10 @@ from typing import Literal
 
 import numpy as np
 
-from .errors import SpecError
-from .estimator import BankRunner
-from .grid import GridPoint, grid_axes, worst_case_index
-from .models import RollParams
+from rolldesign.errors import SpecError
+from rolldesign.design.estimator import BankRunner
+from rolldesign.spec.grid import GridPoint, grid_axes, worst_case_index
+from rolldesign.model.vehicle import RollParams
 
 KINDS = ("none", "robust", "adaptive", "sliding")
 ControllerKind = Literal["none", "robust", "adaptive", "sliding"]
@@ -301,7 +301,7 @@ class SampledController:
                 return 0.0
             k = self._robust_gain if kind == "robust" else float(self._gains[sel])
             return k * a_m
-        from .slidingmode import sliding_mode_command, surface_at
+        from rolldesign.design.slidingmode import sliding_mode_command, surface_at
 
         idx = sel if self.choice.sliding_model == "estimated" else self._fixed_index
         c = surface_at(self._sliding, self._table, idx, v)

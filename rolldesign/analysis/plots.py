@@ -1,4 +1,4 @@
-"""PNG plots of closed-loop simulations (after ``rolldesign.simulate``, before the artifact
+"""PNG plots of closed-loop simulations (after ``rolldesign.analysis.simulate``, before the artifact
 writer and the report): one figure per quantity, every controller overlaid, in the manner of the
 MMST paper's Fig. 4-7.
 

@@ -1,6 +1,6 @@
 """Closed-loop simulations of one maneuver for several controllers (the stage behind
 ``rolldesign simulate`` and the report): the true vehicle, the sampled controllers of
-``rolldesign.controllers`` in ``closedloop.simulate``, every signal, and the metrics.
+``rolldesign.sim.controllers`` in ``closedloop.simulate``, every signal, and the metrics.
 
 One ``Case`` is one scenario: a maneuver of the spec at an amplitude (a fraction of
 ``limits.max_steering_wheel_angle_deg``), entered at a speed, driven by a true vehicle
@@ -31,11 +31,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .closedloop import ClosedLoopResult, rms, simulate
-from .controllers import ControllerChoice, SampledController, Sensors, grid_heights, nearest_grid_index
-from .errors import SpecError
-from .maneuvers import steering_wheel_deg
-from .models import RollParams
+from rolldesign.sim.closedloop import ClosedLoopResult, rms, simulate
+from rolldesign.sim.controllers import ControllerChoice, SampledController, Sensors, grid_heights, nearest_grid_index
+from rolldesign.errors import SpecError
+from rolldesign.sim.maneuvers import steering_wheel_deg
+from rolldesign.model.vehicle import RollParams
 
 # (steps done, steps in all) after every chunk of simulated steps; for a progress bar.
 Progress = Callable[[int, int], None]
@@ -194,7 +194,7 @@ def default_truth(spec) -> RollParams:
     """The true vehicle when none is given: grid point 0 (lowest CG, first stiffness and
     damping). For specs/mmst_table2.yaml this is the paper's Table 2 car (h = 0.5 m), the car of
     its elk test (section 4, Fig. 4-7)."""
-    from .grid import grid_axes
+    from rolldesign.spec.grid import grid_axes
 
     hs, ks, cs = grid_axes(spec)
     return RollParams(h=hs[0], k=ks[0], c=cs[0])

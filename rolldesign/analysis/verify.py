@@ -1,8 +1,8 @@
 """Adversarial verification (a stage after the design, behind `rolldesign verify`): for every grid
 point, speed and designed controller, a global search on the batched simulator
-(``rolldesign.adversary``) and an optimal control problem refining its best starts search the
+(``rolldesign.analysis.adversary``) and an optimal control problem refining its best starts search the
 steering input within the angle and rate limits that maximises peak |LTR_d|, and every input is
-re-simulated with the exact switched closed loop of ``rolldesign.sim``; that exact peak is the
+re-simulated with the exact switched closed loop of ``rolldesign.sim.kernel``; that exact peak is the
 result. For each breaking controlled gain law, ``adversary.levers`` names what would hold its
 worst input.
 
@@ -14,7 +14,7 @@ search covers the gain laws only (the batched simulator has no sliding-mode law)
 casadi is imported here only, inside the functions that need it (``rolldesign --help`` stays fast);
 matplotlib only inside ``verify_files``. docs/verify.md explains every choice; in short:
 
-Plant and law (the design's own reading, ``rolldesign.sim``; MMST paper eq. (3), (6), (11), (13))::
+Plant and law (the design's own reading, ``rolldesign.sim.kernel``; MMST paper eq. (3), (6), (11), (13))::
 
     x' = A(v) x + B_delta(v) delta + B_u u,   a_y = C_ay(v) x + D_ay(v) delta,   LTR_d = C_ltr x
     u  = sat(K a_y) while |a_y| > a_thr, else 0
@@ -70,15 +70,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import __version__, adversary
-from .design import Design
-from .errors import Problem, SpecError
-from .gains import Scenario, certified_peak_ltr, closed_loop, design_scenarios, l1_norm
-from .grid import GridPoint, worst_case_index
-from .models import VehicleParams, single_track
-from .sim import (MIN_SPEED_MPS, Batch, LoopSettings, PlantTable, SteeringInputs, horizon_steps, plant_table,
+from rolldesign import __version__
+from rolldesign.analysis import adversary
+from rolldesign.design.compose import Design
+from rolldesign.errors import Problem, SpecError
+from rolldesign.design.gains import Scenario, certified_peak_ltr, closed_loop, design_scenarios, l1_norm
+from rolldesign.spec.grid import GridPoint, worst_case_index
+from rolldesign.model.vehicle import VehicleParams, single_track
+from rolldesign.sim.kernel import (MIN_SPEED_MPS, Batch, LoopSettings, PlantTable, SteeringInputs, horizon_steps, plant_table,
                   simulate_batch, trace_reference)
-from .spec import Verify, recorded_csv_text
+from rolldesign.spec.schema import Verify, recorded_csv_text
 
 __all__ = ["Attempt", "StartSpread", "ExactTrace", "VerifyCase", "VerifyResult", "run_verify", "verify_json",
            "verify_files", "worst_input_files", "worst_input_name", "summary_table", "lever_text", "CONTROLLED",
@@ -207,7 +208,7 @@ class VerifyCase:
         Which attempt gave the worst input: ``"design_worst start"``, ``"global1 start"``,
         ``"l1 + IPOPT"`` or ``"l1 + IPOPT w=0.3"`` (the smoothing width, m/s^2).
     design_peak_ltr : float
-        The design set's worst peak |LTR_d| for this controller, point and speed (rolldesign.sim;
+        The design set's worst peak |LTR_d| for this controller, point and speed (rolldesign.sim.kernel;
         for ``sliding`` closedloop.simulate with the exact sliding law).
     design_scenario : Scenario
         The design maneuver and fraction giving it (entered at ``speed_mps``).
@@ -357,8 +358,8 @@ class _SlidingLaw:
 
     def linear_loop(self, veh: VehicleParams, params, v: float, sliding, grid_index: int):
         """(A, B, C) of the law inside the boundary layer (sat(z) = z) at the frozen speed v."""
-        from .models import single_track
-        from .slidingmode import surface_at
+        from rolldesign.model.vehicle import single_track
+        from rolldesign.design.slidingmode import surface_at
 
         c = surface_at(sliding, sliding.scheduled, grid_index, v)
         m = single_track(veh, params, v)
@@ -541,9 +542,9 @@ def _sliding_run(design: Design, i: int, speed: float, steering, su: _Setup, n_s
     the scheduled table of grid point ``i``, sampled law held over design.time_step_s) under
     ``steering`` (t -> road-wheel angle) for ``n_steps`` steps. Returns the ClosedLoopResult, or
     the error message if the loop diverged or braked below the model's speed floor."""
-    from .closedloop import simulate
-    from .errors import DesignError
-    from .slidingmode import sliding_mode_controller
+    from rolldesign.sim.closedloop import simulate
+    from rolldesign.errors import DesignError
+    from rolldesign.design.slidingmode import sliding_mode_controller
 
     sm = design.sliding
     try:
@@ -804,7 +805,7 @@ def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | No
         else:
             loops[j] = closed_loop(veh, points[i].params, v, gain)
 
-    # The global search (rolldesign.adversary) of every gain-law case at once; the design set's
+    # The global search (rolldesign.analysis.adversary) of every gain-law case at once; the design set's
     # worst and the l1 input are among its candidates whatever verify.starts says.
     space = adversary.SearchSpace(t_nodes=su.t_nodes, delta_max=su.delta_max, rate_max=su.rate_max,
                                   time_step_s=su.dt, n_steps=su.n_eval, loop=su.exact)
@@ -1033,10 +1034,10 @@ def verify_json(result: VerifyResult) -> str:
                    "steering_ratio": result.steering_ratio},
         "settings": {**result.settings.model_dump(mode="json"), "speeds_mps": list(result.speeds_mps),
                      "solver": "casadi nlpsol ipopt (linear solver mumps), direct multiple shooting",
-                     "global_search": "rolldesign.adversary: structured families and CMA-ES (package cma) on "
-                                      "rolldesign.sim, exact peaks",
+                     "global_search": "rolldesign.analysis.adversary: structured families and CMA-ES (package cma) on "
+                                      "rolldesign.sim.kernel, exact peaks",
                      "objective": "max s LTR_d(T), s = +-1 (the peak over [0, T] equals it, see docs/verify.md)",
-                     "evaluation": {"simulator": "rolldesign.sim, exact switched law (13), no early exit",
+                     "evaluation": {"simulator": "rolldesign.sim.kernel, exact switched law (13), no early exit",
                                     "time_step_s": result.evaluation_time_step_s,
                                     "duration_s": result.evaluation_duration_s,
                                     "speed_dynamics": result.speed_dynamics,

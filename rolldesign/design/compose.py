@@ -16,11 +16,11 @@ from typing import Any
 
 import numpy as np
 
-from .errors import DesignError
-from .estimator import EstimatorBank, synthesize_bank
-from .grid import GridPoint, grid_points
-from .models import VehicleParams
-from .spec import Spec
+from rolldesign.errors import DesignError
+from rolldesign.design.estimator import EstimatorBank, synthesize_bank
+from rolldesign.spec.grid import GridPoint, grid_points
+from rolldesign.model.vehicle import VehicleParams
+from rolldesign.spec.schema import Spec
 
 
 @dataclass(frozen=True)
@@ -52,12 +52,12 @@ def design(spec: Spec, *, source_name: str) -> Design:
     bank = synthesize_bank(spec, veh, points)
     gains = None
     if spec.design is not None:
-        from .gains import tune_gains
+        from rolldesign.design.gains import tune_gains
 
         gains = tune_gains(spec, veh, points)
     sliding = None
     if spec.sliding_mode.enabled:
-        from .slidingmode import design_sliding_mode
+        from rolldesign.design.slidingmode import design_sliding_mode
 
         sliding = design_sliding_mode(spec, veh, points)
     d = Design(

@@ -1,7 +1,7 @@
 """Steering-wheel profiles of the design set (stage before the simulator): each maneuver of the
 spec is a deterministic function of time, scaled by an amplitude at the steering wheel.
 
-The parameter classes live in ``rolldesign.spec`` (``StepSteer`` ... ``JTurn``); their sources
+The parameter classes live in ``rolldesign.spec.schema`` (``StepSteer`` ... ``JTurn``); their sources
 (ISO 7401, ISO 3888-2, NHTSA's fishhook, FMVSS 126, the MMST paper's Fig. 4) are cited there and
 in docs/maneuvers.md, which also plots every profile. Every profile is 0 before
 ``start_time_s``, steers left (> 0) first and is continuous except the ideal step
@@ -12,7 +12,7 @@ first; the amplitude scales it relative to ``full_scale_deg`` (the steering limi
 set's fraction f plays it at f times the recorded angles.
 
 The road-wheel angle the models use is the steering-wheel angle divided by
-``vehicle.steering_ratio``; that conversion belongs to the caller (``rolldesign.sim``).
+``vehicle.steering_ratio``; that conversion belongs to the caller (``rolldesign.sim.kernel``).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from .spec import DoubleLaneChange, Elk, Fishhook, JTurn, Recorded, Sine, SineWithDwell, StepSteer
+from rolldesign.spec.schema import DoubleLaneChange, Elk, Fishhook, JTurn, Recorded, Sine, SineWithDwell, StepSteer
 
 __all__ = ["steering_wheel_deg", "maneuver_end_time"]
 
@@ -88,7 +88,7 @@ def maneuver_end_time(maneuver, amplitude_deg: float) -> float:
     """Time (s, absolute) from which the steering-wheel angle of ``maneuver`` stays constant.
 
     The simulator may stop a scenario after this time once the state provably cannot raise the
-    peak |LTR_d| any more (``rolldesign.sim``). For a hold maneuver (step steer, J-turn) the
+    peak |LTR_d| any more (``rolldesign.sim.kernel``). For a hold maneuver (step steer, J-turn) the
     constant is A; for the others it is 0. A recorded maneuver is constant from the first sample
     of its trailing run of equal angles (its last sample if the last two differ).
     """

@@ -28,10 +28,10 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from .errors import DesignError
-from .grid import GridPoint, worst_case_index
-from .models import VehicleParams, roll_plane
-from .spec import Spec
+from rolldesign.errors import DesignError
+from rolldesign.spec.grid import GridPoint, worst_case_index
+from rolldesign.model.vehicle import VehicleParams, roll_plane
+from rolldesign.spec.schema import Spec
 
 
 @dataclass(frozen=True)

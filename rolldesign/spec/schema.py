@@ -1,7 +1,7 @@
 """The spec schema: frozen, strict pydantic models, the first stage of the pipeline.
 
-``load_spec`` (in ``rolldesign.loader``) reads YAML safely, validates it against these models,
-runs the physical checks of ``rolldesign.checks`` and returns a ``LoadedSpec`` holding the
+``load_spec`` (in ``rolldesign.spec.loader``) reads YAML safely, validates it against these models,
+runs the physical checks of ``rolldesign.spec.checks`` and returns a ``LoadedSpec`` holding the
 ``Spec``; the core trusts it.
 
 Conventions: units are in the key names (``mass_kg``); every model forbids unknown keys; numbers
@@ -124,7 +124,7 @@ def axis_range_is_exact(axis: AxisRange) -> bool:
 class Uncertainty(_Model):
     """The uncertainty grid (MMST paper section 3.1); the estimator bank is the cross product
     h x k x c in the order index = (i_h * q + i_k) * d + i_c (h slowest, c fastest). Each axis is a
-    list of strictly increasing values or an exact ``{from, to, step}`` range (rolldesign.checks)."""
+    list of strictly increasing values or an exact ``{from, to, step}`` range (rolldesign.spec.checks)."""
 
     cg_height_m: Axis  # h, CG height above the roll axis (ground level)
     roll_stiffness_nm_per_rad: Axis  # k
@@ -225,7 +225,7 @@ class Estimator(_Model):
 
 
 # --------------------------------------------------------------------------- maneuvers (issue 3)
-# Steering-wheel angle profiles of the design set, evaluated by ``rolldesign.maneuvers``. The
+# Steering-wheel angle profiles of the design set, evaluated by ``rolldesign.sim.maneuvers``. The
 # amplitude A is not a maneuver parameter: it is ``fraction x limits.max_steering_wheel_angle_deg``
 # for each fraction of ``design.steering_fractions`` (the paper's delta_max, section 3.2). Every
 # profile starts at 0 deg, steers left (> 0) first, and is 0 before ``start_time_s``; the car is
@@ -307,7 +307,7 @@ class JTurn(_Maneuver):
     rate_degps: Annotated[float, Field(gt=0, le=5000)] = 1000.0
 
 
-# Marks a field that ``rolldesign.loader`` fills in from a file the spec names; a spec never
+# Marks a field that ``rolldesign.spec.loader`` fills in from a file the spec names; a spec never
 # writes it (the loader rejects it in the YAML and leaves it out of "allowed keys" hints).
 LOADER_FILLED = "loader_filled"
 _FILLED = {LOADER_FILLED: True}
@@ -329,7 +329,7 @@ def recorded_csv_text(t_s, steering_wheel_deg) -> str:
 
 class Recorded(_Model):
     """A recorded steering-wheel angle against time, read from ``file`` (a ``.csv`` or ``.json``
-    path relative to the spec's directory) by ``rolldesign.loader``, which validates it (docs/spec.md)
+    path relative to the spec's directory) by ``rolldesign.spec.loader``, which validates it (docs/spec.md)
     and fills in the samples. Linear between samples, the first angle (which must be 0) before the
     first sample, the last angle held after the last. A steering fraction f of the design set plays
     the record at f times its angles: the amplitude A the callers pass is f x
@@ -402,7 +402,7 @@ Maneuver = Annotated[
 
 # --------------------------------------------------------------------------- gain design (issue 3)
 class Bisection(_Model):
-    """Bisection on |K| per grid point (rolldesign.gains): K = 0 if the uncontrolled car holds,
+    """Bisection on |K| per grid point (rolldesign.design.gains): K = 0 if the uncontrolled car holds,
     else the bracket [0, gain_max] is halved until it is narrower than ``tolerance``; the top of
     the final bracket (a gain that holds) is returned."""
 
@@ -414,7 +414,7 @@ class Design(_Model):
     """The design set for the minimal proportional gains (MMST paper section 3.2, (12)): every
     maneuver of ``maneuvers`` at every fraction of ``limits.max_steering_wheel_angle_deg`` in
     ``steering_fractions``, entered at every speed of ``speeds_mps``, must keep peak |LTR_d| <=
-    ``limits.ltr_limit``. Simulated by rolldesign.sim (RK4, fixed ``time_step_s``)."""
+    ``limits.ltr_limit``. Simulated by rolldesign.sim.kernel (RK4, fixed ``time_step_s``)."""
 
     maneuvers: Annotated[tuple[str, ...], Field(min_length=1)]  # names from `maneuvers`
     steering_fractions: Annotated[tuple[Fraction01, ...], Field(min_length=1)] = (1.0,)
@@ -443,7 +443,7 @@ class Design(_Model):
 
 # --------------------------------------------------------------------------- sliding mode (issue 4)
 class LmiSolver(_Model):
-    """Clarabel settings for every LMI of the sliding-mode design (rolldesign.lmi), and the
+    """Clarabel settings for every LMI of the sliding-mode design (rolldesign.design.lmi), and the
     acceptance rule of the numpy re-check that follows each solve."""
 
     # Clarabel's own defaults are 1e-8; they are spelled out so that a solver upgrade cannot
@@ -512,14 +512,14 @@ class SlidingMode(_Model):
 
 # --------------------------------------------------------------------------- verify (issue 5)
 class VerifyIpopt(_Model):
-    """IPOPT settings of every solve of `verify` (rolldesign.verify); the solver is CasADi's."""
+    """IPOPT settings of every solve of `verify` (rolldesign.analysis.verify); the solver is CasADi's."""
 
     max_iter: Annotated[int, Field(ge=1, le=10_000)] = 200  # per solve (one smoothing width)
     tol: Annotated[float, Field(gt=0, le=1e-2)] = 1e-6  # IPOPT's `tol` (scaled NLP error)
 
 
 class VerifySearch(_Model):
-    """The global search of `verify` (rolldesign.adversary, docs/verify.md): structured families
+    """The global search of `verify` (rolldesign.analysis.adversary, docs/verify.md): structured families
     and CMA-ES on the batched exact simulator, per grid point, speed and gain law; its best inputs
     are the `global` starts. Cost: about ``runs x population x generations`` exact simulations
     per case, all cases batched."""
@@ -541,7 +541,7 @@ class Verify(_Model):
     and controller, an optimal control problem over the steering profile within
     ``limits.max_steering_wheel_angle_deg`` and ``limits.max_steering_wheel_rate_degps``,
     maximising |LTR_d| at the end of ``horizon_s``; every input found is re-simulated with the
-    exact switched loop of rolldesign.sim (``design.time_step_s``, ``design.duration_s``)."""
+    exact switched loop of rolldesign.sim.kernel (``design.time_step_s``, ``design.duration_s``)."""
 
     # `proportional`: each grid point with its own gain (the adaptive controller once the
     # estimator has the right model); `robust`: the worst-case grid point's gain at every point;

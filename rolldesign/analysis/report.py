@@ -27,8 +27,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import __version__
-from .controllers import ControllerChoice, Sensors, grid_heights
+from rolldesign import __version__
+from rolldesign.sim.controllers import ControllerChoice, Sensors, grid_heights
 
 # MMST paper, table (14): |K| per CG height 0.50 .. 0.85 m (printed as negative gains; the paper's
 # sign, docs/reproduction.md). shared/seeds/paper-mmst-adaptive-rollover.txt, section 4.
@@ -329,7 +329,7 @@ def _reproduction_section(d, j: _Json, step_test) -> Section | None:
                                              "peak |LTR| at K"), rows),
         ))
     if d.spec.name == LMI_SPEC and step_test is not None:
-        from .slidingmode import TABLE1_NO_CONTROL, TABLE1_ROWS, TABLE1_SLIDING
+        from rolldesign.design.slidingmode import TABLE1_NO_CONTROL, TABLE1_ROWS, TABLE1_SLIDING
 
         rows = []
         for i, name in enumerate(TABLE1_ROWS):
@@ -351,7 +351,7 @@ def _reproduction_section(d, j: _Json, step_test) -> Section | None:
 
 
 def _metrics_table(sim) -> Block:
-    from .simulate import SUMMARY_COLUMNS, summary_rows
+    from rolldesign.analysis.simulate import SUMMARY_COLUMNS, summary_rows
 
     rows = [[Cell(x, numeric=i > 0) for i, x in enumerate(r)] for r in summary_rows(sim)]
     return _t(f"Summary of '{sim.case.maneuver}' (RMS over the whole run; time to the right model from the "
@@ -378,8 +378,8 @@ def _comparison(sim, limit: float) -> str | None:
 
 
 def _simulation_blocks(d, sim, pngs: dict[str, bytes]) -> list[Block]:
-    from .plots import PANELS
-    from .simulate import describe_case
+    from rolldesign.analysis.plots import PANELS
+    from rolldesign.analysis.simulate import describe_case
 
     blocks = [Block("h3", text=f"{sim.case.maneuver}"), _p(describe_case(sim, d.spec))]
     peaks = ", ".join(f"{r.label} {r.metrics.peak_abs_ltr:.4f}" for r in sim.runs)
@@ -414,7 +414,7 @@ def _study_maneuver(spec) -> str | None:
 # --------------------------------------------------------------------------- content
 def _verify_section(d, result) -> Section:
     """The adversarial search of `rolldesign verify` (verify.run_verify), run by the caller."""
-    from .verify import CONTROLLED, verify_files
+    from rolldesign.analysis.verify import CONTROLLED, verify_files
 
     blocks = [_p(
         f"The worst steering input found within {result.max_steering_wheel_angle_deg:g} deg and "
@@ -475,10 +475,10 @@ def report_content(d, *, monte_carlo_runs: int = DEFAULT_MONTE_CARLO_RUNS,
     -------
     ReportContent
     """
-    from .emit.jsonout import emit_json
-    from .maneuvers import maneuver_end_time
-    from .plots import simulation_plots
-    from . import simulate as sm
+    from rolldesign.emit.jsonout import emit_json
+    from rolldesign.sim.maneuvers import maneuver_end_time
+    from rolldesign.analysis.plots import simulation_plots
+    from rolldesign.analysis import simulate as sm
 
     spec = d.spec
     artifact = json.loads(emit_json(d))
@@ -522,7 +522,7 @@ def report_content(d, *, monte_carlo_runs: int = DEFAULT_MONTE_CARLO_RUNS,
     sections = [_spec_section(d, j), _estimator_section(d, j), _gains_section(d, j), _lmi_section(d, j)]
     step_test = None
     if spec.name == LMI_SPEC and d.sliding is not None and spec.design is not None:
-        from .slidingmode import paper_step_test
+        from rolldesign.design.slidingmode import paper_step_test
 
         step_test = paper_step_test(spec, sliding=d.sliding)
     rep = _reproduction_section(d, j, step_test)
@@ -589,7 +589,7 @@ def _env():
     import jinja2
 
     return jinja2.Environment(
-        loader=jinja2.PackageLoader("rolldesign", "report_templates"),
+        loader=jinja2.PackageLoader("rolldesign.analysis", "report_templates"),
         undefined=jinja2.StrictUndefined,
         autoescape=True,
         keep_trailing_newline=True,

@@ -2,7 +2,7 @@
 ``sim.py``): one steering input, one controller callback, fixed-step RK4, every signal returned.
 
 This is the general simulator behind the LMI paper's step test and, later, ``rolldesign simulate``
-for every controller kind; the batched fast path for the proportional law is ``rolldesign.sim``.
+for every controller kind; the batched fast path for the proportional law is ``rolldesign.sim.kernel``.
 
 Plant (MMST paper eq. (3), built by ``models.single_track`` at the current speed):
 
@@ -29,8 +29,8 @@ from typing import Literal
 
 import numpy as np
 
-from .errors import DesignError
-from .models import RollParams, SingleTrack, VehicleParams, single_track
+from rolldesign.errors import DesignError
+from rolldesign.model.vehicle import RollParams, SingleTrack, VehicleParams, single_track
 
 # controller(t s, x (4,) [rad, rad/s, rad/s, rad], v m/s, a_y m/s^2) -> brake force u, N
 Controller = Callable[[float, np.ndarray, float, float], float]

@@ -1,11 +1,11 @@
-"""Recorded steering files (part of loading, beside ``rolldesign.loader``): the bytes of a ``.csv``
+"""Recorded steering files (part of loading, beside ``rolldesign.spec.loader``): the bytes of a ``.csv``
 or ``.json`` file that a ``recorded`` maneuver names -> samples with the line and column of each,
 and the checks of those samples against the spec's steering limits.
 
 Pure: the loader opens the file and passes its bytes in; problems come back as
 ``rolldesign.errors.Problem`` values naming the data file, its line (and column) and the spec's key
 path (``maneuvers.worst1.file``). The formats are a contract with `rolldesign verify --save-worst`,
-which writes ``rolldesign.spec.recorded_csv_text``:
+which writes ``rolldesign.spec.schema.recorded_csv_text``:
 
 CSV
     The header line ``t_s,steering_wheel_deg``, then one ``t,angle`` row per sample; decimal
@@ -30,8 +30,8 @@ import re
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from .errors import Problem
-from .spec import RECORDED_COLUMNS, recorded_csv_text
+from rolldesign.errors import Problem
+from rolldesign.spec.schema import RECORDED_COLUMNS, recorded_csv_text
 
 __all__ = ["MAX_BYTES", "MAX_SAMPLES", "LIMIT_RTOL", "RecordedData", "parse_recorded", "limit_problems",
            "recorded_csv_text"]

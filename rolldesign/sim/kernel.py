@@ -1,5 +1,5 @@
 """Batched closed-loop simulator of the single-track model with roll and speed, the hot path of
-``rolldesign.gains.tune_gains``: many scenarios (grid points x maneuvers x steering fractions x
+``rolldesign.design.gains.tune_gains``: many scenarios (grid points x maneuvers x steering fractions x
 speeds x candidate gains) at once, returning per scenario the peak |LTR_d|, its time, and whether
 it broke the LTR limit.
 
@@ -75,8 +75,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .maneuvers import steering_wheel_deg
-from .models import RollParams, VehicleParams, single_track
+from rolldesign.sim.maneuvers import steering_wheel_deg
+from rolldesign.model.vehicle import RollParams, VehicleParams, single_track
 
 __all__ = [
     "MIN_SPEED_MPS",
@@ -96,7 +96,7 @@ __all__ = [
 
 # Braking stops at this speed: A(v) has 1/v and 1/v^2 entries (eq. (3)). At 1 m/s a_y is below
 # 0.02 m/s^2 per degree of road-wheel angle, so no activation threshold is crossed there.
-from .spec import MIN_SPEED_MPS  # noqa: E402  (defined with the schema: validation checks it)
+from rolldesign.spec.schema import MIN_SPEED_MPS  # noqa: E402  (defined with the schema: validation checks it)
 # The settle test costs a few hundred flops; checking it every 10 ms of simulated time keeps its
 # cost below 1 % of the integration and delays an exit by at most 10 ms.
 _SETTLE_CHECK_INTERVAL_S = 0.01

@@ -51,7 +51,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import DesignError
+from rolldesign.errors import DesignError
 
 LYAPUNOV_LMI = "(14) P A_cl + A_cl^T P + 2 alpha P <= -margin I, P >= I"
 SYNTHESIS_LMI = "(15) A X + X A^T - B Y - Y^T B^T + 2 alpha X <= -margin I, X >= I"

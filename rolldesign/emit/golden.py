@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .emit.noise import Allowance, NoiseModel
+from rolldesign.emit.noise import Allowance, NoiseModel
 
 # A number token of C or JSON text: not glued to an identifier or another number (so the digits
 # of MMST_TABLE2_H or of a hex hash are not numbers), with an optional C float suffix.

@@ -1,0 +1,1 @@
+"""After the design, never before it: simulate, verify and its adversary, report, plots."""

@@ -1,0 +1,1 @@
+"""Vehicle physics: the roll-plane and single-track models and the load transfer ratio; no solver."""

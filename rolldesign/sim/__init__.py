@@ -1,0 +1,1 @@
+"""Simulation: the batched kernel and its reference, maneuvers, controllers, the closed loop."""
