@@ -3,9 +3,9 @@ emitted artifacts under ``--out``, and the read-only golden-file comparison of `
 
 What a write guarantees
 -----------------------
-The emitters give ``{"N/N.h": text, "N/N.json": text}``. The two files of a spec form a *unit*, the
+The emitters give ``{"N/N.h": text, "N/N.json": text, "N/N.a2l": text}``. The files of a spec form a *unit*, the
 directory ``OUT/N``; a reader (firmware build, ``check``, a person) sees either the previous unit
-or the new one, both files from the same run, never one new and one old, and never a half-written
+or the new one, all files from the same run, never one new and one old, and never a half-written
 file. A SIGKILL at any instant leaves the previous artifacts intact, and everything a killed run
 wrote is unnamed and vanishes with it, except inside one short window of about ten syscalls (below).
 

@@ -152,12 +152,18 @@ def _design_located(ls):
 
 
 def _verify_located(d, ls):
-    """``verify.run_verify`` of a design with a progress bar, its errors located in the spec's file."""
+    """``verify.run_verify`` of a design with its progress on stderr (a bar on a terminal, one
+    heartbeat line per case off one, nothing under --quiet), its errors located in the spec's file."""
     from rolldesign.analysis.verify import run_verify
 
     try:
-        with _Progress(f"{d.spec.name}: verify") as prog:
-            return run_verify(d, progress=None if prog is None else lambda done, total, what: prog(done, total))
+        with _Progress(f"{d.spec.name}: verify", stderr=True) as prog:
+            if prog is not None:
+                return run_verify(d, progress=lambda done, total, what: prog(done, total))
+            if _State.quiet:
+                return run_verify(d)
+            beat = _Heartbeat(d)
+            return run_verify(d, progress=beat.progress, on_case=beat.on_case)
     except RolldesignError as exc:
         _locate(exc, ls)
         raise
@@ -177,14 +183,141 @@ def _build(paths: list[Path]):
     return files, models
 
 
+_WIDTH = 100  # the synth summary fits 100 columns
+
+
+def _wrap(text: str) -> list[str]:
+    """``text`` in lines of at most _WIDTH columns (longer words kept whole), continued indented."""
+    import textwrap
+
+    return textwrap.wrap(text, _WIDTH, subsequent_indent="  ", break_long_words=False, break_on_hyphens=False)
+
+
+def _varying_axes(axes) -> tuple[str, ...]:
+    """``("h",)`` and whichever of k and c has several values on the grid ``(hs, ks, cs)``."""
+    return ("h",) + tuple(n for n, a in (("k", axes[1]), ("c", axes[2])) if len(a) > 1)
+
+
+def _point_text(h: float, k: float, c: float, varying: tuple[str, ...]) -> str:
+    """A grid point by the axes that vary (h always): ``h=0.85`` or ``h=0.85 k=36000``."""
+    return " ".join(f"{n}={v:g}" for n, v in (("h", h), ("k", k), ("c", c)) if n in varying)
+
+
+def _row_point(r, s) -> str:
+    return _point_text(r.cg_height_m, r.roll_stiffness_nm_per_rad, r.roll_damping_nms_per_rad, s.varying_axes)
+
+
+def _gain_table(s) -> list[str]:
+    """The lines of a ``summary.SynthSummary``'s gain table and verdict (fits _WIDTH columns)."""
+    if not s.rows:
+        return [f"{s.spec_name}: no `design` section, so no proportional gains to tabulate"]
+    rows = s.rows
+
+    def aligned(values) -> list[str]:  # one number of decimals per column: 0.50, 0.55, ...
+        places = max((len(f"{v:g}".partition(".")[2]) for v in values), default=0)
+        return [f"{v:.{places}f}" for v in values]
+
+    cols = [("h m", aligned([r.cg_height_m for r in rows]), ">")]
+    if "k" in s.varying_axes:
+        cols.append(("k", aligned([r.roll_stiffness_nm_per_rad for r in rows]), ">"))
+    if "c" in s.varying_axes:
+        cols.append(("c", aligned([r.roll_damping_nms_per_rad for r in rows]), ">"))
+    cols += [("K", [f"{r.gain:.1f}" for r in rows], ">"),
+             ("maneuver", [r.maneuver for r in rows], "<"),  # + " x<fraction>" below
+             ("v m/s", [f"{r.speed_mps:g}" for r in rows], ">"),
+             ("peak |LTR|", [f"{r.peak_ltr:.4f}" for r in rows], ">")]
+    if s.criterion == "certified":
+        cols.append(("certified", [f"{r.certified_peak_ltr:.4f}" for r in rows], ">"))
+    cols += [("margin", [f"{r.margin:.4f}" for r in rows], ">"),
+             ("margin %", [f"{r.margin_pct:.2f}" for r in rows], ">")]
+    flags = ["INFEASIBLE" if not r.feasible else "at limit" if r.at_limit else "" for r in rows]
+    if any(flags):
+        cols.append(("note", flags, "<"))
+    m = [h for h, _, _ in cols].index("maneuver")
+    fracs = [f" x{r.steering_fraction:g}" for r in rows]
+    widths = [max(len(h), *(len(v) for v in vals)) for h, vals, _ in cols]
+    widths[m] = max(len("maneuver"), *(len(v) + len(f) for v, f in zip(cols[m][1], fracs)))
+    # Long maneuver names (a hardened corpus): cut to fit, the rest of the row stays.
+    over = sum(widths) + 2 * (len(cols) - 1) - _WIDTH
+    names = cols[m][1]
+    if over > 0:
+        widths[m] = max(len("maneuver"), widths[m] - over)
+        names = [v if len(v) + len(f) <= widths[m] else v[: max(1, widths[m] - len(f) - 3)] + "..."
+                 for v, f in zip(names, fracs)]
+    cols[m] = ("maneuver", [v + f for v, f in zip(names, fracs)], "<")
+
+    def line(cells) -> str:
+        return "  ".join(f"{c:{a}{w}}" for c, (_, _, a), w in zip(cells, cols, widths)).rstrip()
+
+    sign = "physical sign" if s.gain_sign == "physical" else "paper sign: the artifacts carry -K"
+    units = "".join(u for a, u in (("k", ", k in N m/rad"), ("c", ", c in N m s/rad")) if a in s.varying_axes)
+    out = _wrap(f"{s.spec_name}: K in N per m/s^2 ({sign}){units}; the design set's binding scenario "
+                "(maneuver x steering fraction, entry speed), its peak |LTR|, the margin to "
+                f"limits.ltr_limit = {s.ltr_limit:g}")
+    out += [line([h for h, _, _ in cols]), line(["-" * w for w in widths])]
+    out += [line([vals[i] for _, vals, _ in cols]) for i in range(len(rows))]
+    n = len(rows)
+    every = "its grid point" if n == 1 else f"all {n} grid points"
+    t = s.tightest
+    if s.infeasible:
+        bad = s.infeasible
+        verdict = (f"verdict: no gain holds the design set at {len(bad)} of {n} grid point(s) "
+                   f"({', '.join(_row_point(r, s) for r in bad[:4])}{', ...' if len(bad) > 4 else ''}); "
+                   "emitted anyway (design.on_infeasible: emit)")
+    elif s.at_limit:
+        verdict = (f"verdict: the design set holds at {every}, with no margin (smallest {t.margin:.4f}, "
+                   f"{t.margin_pct:.2f} %, at {_row_point(t, s)}): an input outside it will likely break the limit")
+    else:
+        verdict = (f"verdict: the design set holds at {every}, smallest margin {t.margin:.4f} "
+                   f"({t.margin_pct:.2f} %) at {_row_point(t, s)}; `rolldesign verify` searches beyond it")
+    return out + _wrap(verdict)
+
+
+def _summary_warnings(s, source: str) -> list[str]:
+    """The ``warning: SOURCE: ...`` messages of a ``summary.SynthSummary``, each wrapped to _WIDTH."""
+    from rolldesign.analysis.summary import ZERO_MARGIN
+
+    msgs = []
+    n = len(s.rows)
+    if s.infeasible:
+        bad = s.infeasible
+        pts = (", ".join(f"{_row_point(r, s)} peak {r.peak_ltr:.4f}" for r in bad[:4])
+               + (", ..." if len(bad) > 4 else ""))
+        target = (f"limits.ltr_limit = {s.ltr_limit:g}" if s.ltr_margin == 0 else
+                  f"limits.ltr_limit x (1 - design.ltr_margin) = {s.ltr_limit * (1 - s.ltr_margin):g}")
+        msgs.append(f"{len(bad)} of {n} grid point(s) emitted infeasible under design.on_infeasible: emit ({pts}): "
+                    f"no gain up to design.bisection.gain_max = {s.gain_max:g} keeps the design set within {target} "
+                    "there; the artifacts carry that gain with feasible: false (the JSON's gains.warnings "
+                    "name the remedies)")
+    if s.unused_maneuvers:
+        many = len(s.unused_maneuvers) > 1
+        names = ", ".join(f"'{m}'" for m in s.unused_maneuvers)
+        msgs.append(f"maneuver{'s' if many else ''} {names} of `maneuvers` {'are' if many else 'is'} not in "
+                    f"design.maneuvers: the gains are not designed for {'them' if many else 'it'}; check with "
+                    f"`rolldesign simulate {shlex.quote(source)} -m {s.unused_maneuvers[0]}` or add "
+                    f"{'them' if many else 'it'} to design.maneuvers")
+    if s.at_limit:
+        tight = s.at_limit
+        t = min(tight, key=lambda r: r.margin)
+        where = f"at all {n} grid points" if len(tight) == n else f"at {len(tight)} of {n} grid points"
+        msgs.append(f"the design set sits at limits.ltr_limit = {s.ltr_limit:g} {where} (margin below "
+                    f"{ZERO_MARGIN:.1%}, smallest {t.margin:.4f} at {_row_point(t, s)}): `rolldesign verify "
+                    f"{shlex.quote(source)}` will likely find a steering input that breaks it; design.ltr_margin "
+                    "(e.g. 0.01) designs with headroom")
+    return [line for msg in msgs for line in _wrap(f"warning: {source}: {msg}")]
+
+
 @app.command(context_settings=CONTEXT)
 def synth(
-    specs: Optional[List[Path]] = typer.Argument(None, help="Spec files (default: every specs/*.yaml)."),
-    out: Path = typer.Option(Path("generated"), "--out", "-o", help="Output directory."),
+    specs: Optional[List[Path]] = typer.Argument(None, readable=False, help="Spec files (default: every specs/*.yaml)."),
+    out: Path = typer.Option(Path("generated"), "--out", "-o", readable=False, help="Output directory."),
 ) -> None:
-    """Design the controllers and write N/N.h and N/N.json under --out for each spec N.
+    """Design the controllers and write N/N.h, N/N.json and N/N.a2l under --out for each spec N.
 
-    Nothing is written unless every spec validates and designs.
+    Nothing is written unless every spec validates and designs. Then, per spec, a table of the
+    gains (K, the binding scenario of the design set, its peak |LTR| and the margin to
+    limits.ltr_limit) and a verdict; warnings on stderr (an infeasible point emitted, a maneuver
+    outside the design set, no margin). --quiet keeps the warnings only.
 
     Examples:
 
@@ -194,10 +327,18 @@ def synth(
     """
 
     def body():
+        from rolldesign.analysis.summary import synth_summary
         from rolldesign.artifacts import read_existing, write_artifacts
+        from rolldesign.emit import emit_all
         from rolldesign.emit.golden import unit_within_noise
+        from rolldesign.emit.noise import noise_model
 
-        files, models = _build(_spec_paths(specs))
+        designs = [(ls, _design_located(ls)) for ls in _load_all(_spec_paths(specs))]
+        files: dict[str, str] = {}
+        models = {}
+        for _, d in designs:  # as _build, keeping the designs for their summaries
+            files.update(emit_all(d))
+            models[d.spec.name] = noise_model(d)
         # A unit whose files on disk mean the same (differ only by floating-point noise: another
         # CPU's BLAS kernels) is left as it is, so regenerating elsewhere makes no git diff.
         on_disk = read_existing(files, out)
@@ -210,14 +351,21 @@ def synth(
             else:
                 state = "wrote" if (out / rel).resolve() in {w.resolve() for w in written} else "unchanged"
             _info(f"{state} {out / rel}")
+        for ls, d in designs:
+            summary = synth_summary(d)
+            _info("")
+            for line in _gain_table(summary):
+                _info(line)
+            for line in _summary_warnings(summary, ls.source_name):
+                typer.echo(line, err=True)
 
     _run(body)
 
 
 @app.command(context_settings=CONTEXT)
 def check(
-    specs: Optional[List[Path]] = typer.Argument(None, help="Spec files (default: every specs/*.yaml)."),
-    out: Path = typer.Option(Path("generated"), "--out", "-o", help="Directory holding the committed artifacts."),
+    specs: Optional[List[Path]] = typer.Argument(None, readable=False, help="Spec files (default: every specs/*.yaml)."),
+    out: Path = typer.Option(Path("generated"), "--out", "-o", readable=False, help="Directory holding the committed artifacts."),
     exact: bool = typer.Option(False, "--exact", help="Compare byte for byte (no noise allowance)."),
     rtol: Optional[float] = typer.Option(None, "--rtol", min=0.0,
                                          help="Override: every float may differ by this relative tolerance."),
@@ -276,9 +424,27 @@ def check(
     _run(body)
 
 
+def _tradeoff_table(rows, name: str, unit: str) -> list[str]:
+    """The threshold trade-off of ``harden`` (``harden.TradeoffRow``) as text lines."""
+    import math
+
+    def num(x: float, fmt: str) -> str:
+        return "-" if math.isnan(x) else format(x, fmt)
+
+    head = (f"{name}{unit.replace(' ', ' ') if unit else ''}", "h m", "K", "verify peak", "drive braking s",
+            "elk impulse N s", "")
+    cells = [(f"{r.threshold:g}", num(r.cg_height_m, ".2f"), num(r.gain, ".1f"), num(r.verify_peak, ".4f"),
+              num(r.drive_braking_s, ".3f"), num(r.elk_impulse_ns, ".0f"), r.status) for r in rows]
+    widths = [max(len(h), *(len(c[i]) for c in cells)) if cells else len(h) for i, h in enumerate(head)]
+    fmt = lambda cs: "  ".join(c.rjust(w) if i < 6 else c for i, (c, w) in enumerate(zip(cs, widths))).rstrip()
+    return (["harden: the threshold trade-off (K the adaptive gain; drive braking: time braking in the ordinary "
+             "drive, a 0.2 Hz sine of 20 deg at the wheel for 20 s; elk impulse: brake impulse on the elk test):"]
+            + [fmt(head)] + [fmt(c) for c in cells])
+
+
 @app.command(context_settings=CONTEXT)
 def harden(
-    spec: Path = typer.Argument(..., help="The spec to harden (it must have a design section)."),
+    spec: Path = typer.Argument(..., readable=False, help="The spec to harden (it must have a design section)."),
     rounds: int = typer.Option(6, "--rounds", min=1, max=100, help="At most this many verify rounds."),
     threshold_step: Optional[float] = typer.Option(
         None, "--threshold-step", min=0.0,
@@ -309,7 +475,9 @@ def harden(
 
         from rolldesign.artifacts import remove_units, write_artifacts
         from rolldesign.design.harden import harden as run_harden
-        from rolldesign.spec.loader import load_spec
+        from rolldesign.errors import DesignError
+        from rolldesign.spec.loader import load_spec_text
+        from rolldesign.spec.schema import spec_sha256
 
         (ls,) = _load_all([spec])
         new_name = name or f"{ls.spec.name}_hardened"
@@ -330,21 +498,24 @@ def harden(
                   f"{' (lowered)' if rnd.lowered_threshold else ''}, {len(rnd.broken)} case(s) broken, "
                   f"worst peak |LTR| {rnd.worst_peak:.4f}, gains [{gains}]")
 
+        description = f"{ls.spec.description} Hardened by rolldesign harden from {spec.name}.".strip()
         try:
             res = run_harden(ls.spec, source_name=ls.source_name, rounds=rounds, corpus_dir=staging_dir,
-                             threshold_step=threshold_step, margin=margin,
+                             threshold_step=threshold_step, margin=margin, name=new_name, description=description,
                              run_verify=lambda d: _verify_located(d, ls),
                              progress=report)
         except RolldesignError as exc:
             _locate(exc, ls)
             raise
+        table = _tradeoff_table(res.tradeoff, key.rsplit(".", 1)[-1], unit)
+        for line in table:
+            _info(line)
         digest = hashlib.sha256("".join(f"{n}\n{t}" for n, t in sorted(res.corpus.items())).encode()).hexdigest()
         corpus_dir = f"{new_name}.corpus-{digest[:12]}"
         # The hardened YAML: the user's document, with the corpus, the threshold and the name.
         doc = yaml.safe_load(spec.read_text(encoding="utf-8"))
         doc["name"] = new_name
-        doc["description"] = (f"{ls.spec.description} Hardened by rolldesign harden from {spec.name}: "
-                              f"{len(res.corpus)} recorded worst input(s) in {len(res.rounds)} round(s).").strip()
+        doc["description"] = description
         ctl = doc.setdefault("controller", {})
         if res.spec.controller.activation.law == "roll_ltr":
             act = res.spec.controller.activation
@@ -357,20 +528,39 @@ def harden(
         doc["design"]["maneuvers"] = list(res.spec.design.maneuvers)
         if margin is not None:
             doc["design"]["ltr_margin"] = margin
+        # The record of the verify that found nothing above the limit (not in the spec hash).
+        doc["verification"] = res.verification.model_dump(mode="json")
+        worst = max(c.peak_ltr for p in res.verification.points for c in p.cases)
         head = (f"# Generated by `rolldesign harden {spec.name}` (edit {spec.name} and run harden again).\n"
-                f"# Verify found no input above limits.ltr_limit after {len(res.rounds)} round(s); the corpus of\n"
-                f"# worst inputs is {corpus_dir}/.\n")
+                f"# Verify found no input above limits.ltr_limit after {len(res.rounds)} round(s) (worst peak\n"
+                f"# |LTR| {worst:.4f}, the verification section); {len(res.corpus)} new worst input(s) in {corpus_dir}/.\n")
+        head += "".join(f"# {line}\n" for line in table)
         text = head + yaml.safe_dump(doc, sort_keys=False, allow_unicode=False, width=100)
         out_dir = spec.parent
-        old = sorted(p.name for p in out_dir.glob(f"{new_name}.corpus-*") if p.name != corpus_dir)
+        target = out_dir / f"{new_name}.yaml"
+        keep = {str(m["file"]).split("/", 1)[0] for m in doc["maneuvers"].values()
+                if isinstance(m, dict) and m.get("type") == "recorded" and "file" in m}
+        old = sorted(p.name for p in out_dir.glob(f"{new_name}.corpus-*") if p.name != corpus_dir and p.name not in keep)
+        fresh = res.corpus and not (out_dir / corpus_dir).exists()
         if res.corpus:
             write_artifacts({f"{corpus_dir}/{n}.csv": t for n, t in res.corpus.items()}, out_dir)
-        target = out_dir / f"{new_name}.yaml"
+        try:
+            # What will be written loads, carries a record that applies, and designs as hardened.
+            check = load_spec_text(text.encode("utf-8"), str(target))
+        except SpecError as exc:
+            if fresh:
+                remove_units(out_dir, [corpus_dir])
+            raise DesignError("harden", "the hardened spec would not load back as hardened (nothing written): "
+                                        + "; ".join(p.message for p in exc.problems)) from None
+        if check.spec.verification is None or spec_sha256(check.spec) != res.verification.spec_sha256:
+            if fresh:
+                remove_units(out_dir, [corpus_dir])
+            raise DesignError("harden", "the hardened spec would not reproduce the verified design (its hash differs); "
+                                        "nothing written")
         write_artifacts({target.name: text}, out_dir)
         remove_units(out_dir, old)  # the spec no longer names them
-        check = load_spec(target)  # what was written loads, and designs as hardened
-        _info(f"wrote {target} ({len(res.corpus)} recorded input(s) in {out_dir / corpus_dir if res.corpus else 'no corpus'}); "
-              f"{key} {law_threshold(res.spec)[0]:g}{unit}; "
+        _info(f"wrote {target} ({len(res.corpus)} recorded input(s) in {out_dir / corpus_dir if res.corpus else 'no new corpus'}); "
+              f"{key} {law_threshold(res.spec)[0]:g}{unit}; worst verified peak |LTR| {worst:.4f}; "
               f"spec sha256 {check.sha256[:12]}")
         _info(f"next: rolldesign synth {target}")
 
@@ -379,7 +569,7 @@ def harden(
 
 @app.command(context_settings=CONTEXT)
 def validate(
-    specs: List[Path] = typer.Argument(..., help="Spec files to validate."),
+    specs: List[Path] = typer.Argument(..., readable=False, help="Spec files to validate."),
 ) -> None:
     """Validate specs: exit 0 if valid, else 2 with every problem listed.
 
@@ -397,7 +587,7 @@ def validate(
 
 @app.command(context_settings=CONTEXT)
 def init(
-    path: Path = typer.Argument(..., help="Where to write the example spec."),
+    path: Path = typer.Argument(..., readable=False, help="Where to write the example spec."),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing file."),
 ) -> None:
     """Write a commented example spec to edit.
@@ -428,20 +618,23 @@ def init(
 
 
 class _Progress:
-    """A rich progress bar (on stdout) for work longer than a second or two. ``with`` gives a
-    callback ``(done, total)``, or None under --quiet or when stdout is not a terminal."""
+    """A rich progress bar for work longer than a second or two, on stdout or (``stderr=True``, as
+    verify's: stdout keeps only results) on stderr. ``with`` gives a callback ``(done, total)``, or
+    None under --quiet or when that stream is not a terminal."""
 
-    def __init__(self, description: str):
+    def __init__(self, description: str, *, stderr: bool = False):
         self.description = description
+        self.stderr = stderr
         self.bar = None
 
     def __enter__(self):
-        if _State.quiet or not sys.stdout.isatty():
+        if _State.quiet or not (sys.stderr if self.stderr else sys.stdout).isatty():
             return None
+        from rich.console import Console
         from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, TimeRemainingColumn
 
         self.bar = Progress(TextColumn("{task.description}"), BarColumn(), TaskProgressColumn(),
-                            TimeRemainingColumn(), transient=True)
+                            TimeRemainingColumn(), console=Console(stderr=self.stderr), transient=True)
         self.bar.__enter__()
         task = self.bar.add_task(self.description, total=None)
 
@@ -453,6 +646,53 @@ class _Progress:
     def __exit__(self, *exc) -> None:
         if self.bar is not None:
             self.bar.__exit__(*exc)
+
+
+def _duration_text(seconds: float) -> str:
+    s = int(round(seconds))
+    return f"{s} s" if s < 60 else f"{s // 60} min {s % 60:02d} s"
+
+
+class _Heartbeat:
+    """Verify's progress where no bar shows (stderr is a log, a pipe, CI): the number of cases up
+    front, then one line on stderr per finished step (the global search, each case), so that a run
+    of many minutes is seen advancing. ``progress`` and ``on_case`` are ``run_verify``'s callbacks.
+    The elapsed time and the estimate of what is left (from the cases done so far) close each
+    line, in parentheses: everything before them is deterministic."""
+
+    def __init__(self, d):
+        import time
+
+        from rolldesign.spec.grid import grid_axes
+
+        self.clock = time.monotonic
+        self.name = d.spec.name
+        self.varying = _varying_axes(grid_axes(d.spec))
+        self.cases = 0
+        self.t0 = self.clock()
+        self.t_cases = self.t0  # when the cases began (after the global search)
+
+    def on_case(self, done: int, cases: int, case) -> None:
+        from rolldesign.analysis.verify import CONTROLLED
+
+        if case is None:
+            self.cases = cases
+            typer.echo(f"verify: {self.name}: {cases} case(s) to search (grid point x speed x controller), "
+                       "one line per finished case", err=True)
+            return
+        now = self.clock()
+        left = "" if done >= cases else (
+            f", about {_duration_text((now - self.t_cases) / done * (cases - done))} left")
+        state = ("BREAKS" if case.controller in CONTROLLED else "exceeds") if case.breaks_limit else "holds"
+        p = case.point.params
+        typer.echo(f"verify: case {done}/{cases} {_point_text(p.h, p.k, p.c, self.varying)} v={case.speed_mps:g} "
+                   f"{case.controller} peak {case.peak_ltr:.4f} {state} "
+                   f"({_duration_text(now - self.t0)} elapsed{left})", err=True)
+
+    def progress(self, done: int, total: int, what: str) -> None:
+        if done <= total - self.cases:  # a step before the cases: the global search
+            self.t_cases = self.clock()
+            typer.echo(f"verify: {what} done ({_duration_text(self.t_cases - self.t0)} elapsed)", err=True)
 
 
 def _controller_choices(names: Optional[List[str]], sliding_table: str, sliding_model: str, design):
@@ -471,7 +711,7 @@ def _controller_choices(names: Optional[List[str]], sliding_table: str, sliding_
 
 @app.command(context_settings=CONTEXT)
 def simulate(
-    spec: Path = typer.Argument(..., help="Spec file."),
+    spec: Path = typer.Argument(..., readable=False, help="Spec file."),
     maneuver: str = typer.Option(..., "--maneuver", "-m", help="A key of the spec's `maneuvers:`."),
     speed: Optional[float] = typer.Option(None, "--speed", help="Entry speed, m/s [default: limits.max_speed_mps]."),
     fraction: float = typer.Option(1.0, "--fraction",
@@ -498,7 +738,7 @@ def simulate(
         help="Also run the adaptive controller N times (seeds SEED, SEED+1, ...) and count how often the "
              "estimator ends on the right model."),
     duration: Optional[float] = typer.Option(None, "--duration", help="Run length, s [default: design.duration_s]."),
-    out: Path = typer.Option(Path("build"), "--out", "-o", help="Output directory."),
+    out: Path = typer.Option(Path("build"), "--out", "-o", readable=False, help="Output directory."),
 ) -> None:
     """Closed-loop simulation of one maneuver: true vehicle, estimator bank in the loop, each
     controller; writes N/simulate_<maneuver>.csv (every signal) and PNG plots under --out and
@@ -564,8 +804,8 @@ def simulate(
 
 @app.command(context_settings=CONTEXT)
 def report(
-    specs: Optional[List[Path]] = typer.Argument(None, help="Spec files (default: every specs/*.yaml)."),
-    out: Path = typer.Option(Path("build"), "--out", "-o", help="Output directory."),
+    specs: Optional[List[Path]] = typer.Argument(None, readable=False, help="Spec files (default: every specs/*.yaml)."),
+    out: Path = typer.Option(Path("build"), "--out", "-o", readable=False, help="Output directory."),
     monte_carlo: int = typer.Option(10, "--monte-carlo", min=0,
                                     help="Noisy runs of the adaptive controller in the estimator study (0: none)."),
     noise_std_ay: float = typer.Option(0.1, "--noise-std-ay", min=0.0, help="Their a_y noise std, m/s^2."),
@@ -626,10 +866,10 @@ def hoist_global_flags(argv: list[str]) -> list[str]:
 
 @app.command(context_settings=CONTEXT)
 def verify(
-    spec: Path = typer.Argument(..., help="Spec file (with a design section)."),
-    out: Path = typer.Option(Path("build"), "--out", "-o", help="Output directory: writes N/verify.json and plots."),
+    spec: Path = typer.Argument(..., readable=False, help="Spec file (with a design section)."),
+    out: Path = typer.Option(Path("build"), "--out", "-o", readable=False, help="Output directory: writes N/verify.json and plots."),
     save_worst: Optional[Path] = typer.Option(
-        None, "--save-worst", help="Also write every worst input above the LTR limit to this directory, one "
+        None, "--save-worst", readable=False, help="Also write every worst input above the LTR limit to this directory, one "
                                    "N_p<index>_v<speed>_<controller>.csv each (the `recorded` maneuver's format)."),
 ) -> None:
     """Search the steering input within the angle and rate limits that maximises peak |LTR_d|

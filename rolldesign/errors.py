@@ -10,6 +10,35 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+# Messages quote the value they complain about, but never at length: a 5000-digit integer or a
+# 3000-character string would bury the message (issue 16). Every quoted value goes through clip().
+MAX_QUOTED_CHARS = 40
+# A key path is shown whole up to this length (the schema's longest are about 60 characters); a
+# longer one holds a key nobody would write (a 3000-character maneuver name).
+MAX_PATH_CHARS = 120
+
+
+def clip(text: str, *, quoted: bool = False, limit: int = MAX_QUOTED_CHARS) -> str:
+    """``text`` as a message quotes it: whole if it has at most ``limit`` characters, else its first
+    ``limit`` and its length: ``1000000000000000000000000000000000000000... (5001 digits)``,
+    ``'aaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaa'... (3000 characters)``.
+
+    Parameters
+    ----------
+    text : str
+        The value's text (a number's digits, a string, a key).
+    quoted : bool
+        Show it as a Python/YAML string literal (``repr``), the length note outside the quotes.
+    limit : int
+        Characters shown at most.
+    """
+    if len(text) <= limit:
+        return repr(text) if quoted else text
+    head = text[:limit]
+    digits = text.lstrip("+-")
+    size = f"{len(digits)} digits" if digits.isascii() and digits.isdigit() else f"{len(text)} characters"
+    return f"{repr(head) if quoted else head}... ({size})"
+
 
 @dataclass(frozen=True)
 class Problem:
@@ -34,7 +63,7 @@ class Problem:
                 if self.column is not None:
                     where += f":{self.column}"
             where += ": "
-        key = f"{self.path}: " if self.path else ""
+        key = f"{clip(self.path, limit=MAX_PATH_CHARS)}: " if self.path else ""
         return f"error: {where}{key}{self.message}"
 
 

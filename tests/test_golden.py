@@ -237,3 +237,71 @@ def test_synth_keeps_a_file_that_differs_only_by_noise(built, tmp_path):
     r = CliRunner().invoke(app, ["synth", spec, "--out", str(out)])
     assert r.exit_code == 0 and f"wrote {js}" in r.output
     assert js.read_text() == built["lmi_bus"][0]["lmi_bus/lmi_bus.json"]
+
+
+# --------------------------------------------------------------------------- the A2L (issue 13, item 8)
+def _a2l_floats(text: str, name: str) -> list[tuple[str, int, str]]:
+    from rolldesign.emit.golden import _A2L_TEXT_RE, _a2l_literals
+
+    code = _A2L_TEXT_RE.sub('""', text)
+    return [(tok, line, key) for tok, line, key in _a2l_literals(code, name) if not re.fullmatch(r"\d+", tok)]
+
+
+@pytest.mark.parametrize("name", SPECS)
+def test_every_a2l_number_has_an_allowance(built, name):
+    files, model = built[name]
+    floats = _a2l_floats(files[f"{name}/{name}.a2l"], name)
+    keys = {key for _, _, key in floats}
+    assert floats and not [k for k in sorted(keys) if model.for_a2l(k) is None]
+    # every one is a limit copied from the spec or a constant: exact
+    assert {model.for_a2l(k).kind for k in keys} == {"exact"}
+
+
+def test_a2l_changes_of_meaning_are_caught(built):
+    name = "mmst_table2"
+    files, model = built[name]
+    text = files[f"{name}/{name}.a2l"]
+
+    def judge(on_disk, **kw):
+        return compare(f"{name}/{name}.a2l", on_disk, text, model, **kw)
+
+    assert judge(text).same
+    # the gain's upper limit (design.bisection.gain_max) moved by one ulp
+    lim = "mmst_table2_cm_gain 0.0 5000.0"
+    assert text.count(lim) == 1
+    moved = text.replace(lim, f"mmst_table2_cm_gain 0.0 {float(np.nextafter(5000.0, 1e4))!r}")
+    c = judge(moved)
+    assert c.structure is None and [m.where.split(": ")[1] for m in c.moved] == ["characteristic.gain"]
+    assert c.moved[0].kind == "exact"
+    assert judge(moved, rtol=1e-12).same  # the override
+    # the CG-height axis's limit inside the gain curve
+    ax = "mmst_table2_cm_m 8 0.5 0.8500000238418579\n        AXIS_PTS_REF"
+    c = judge(text.replace(ax, ax.replace("0.8500000238418579", "0.85"), 1))
+    assert [m.where.split(": ")[1] for m in c.moved] == ["characteristic.gain.axis_descr"]
+    # structure: a dimension, the number of axis points, an address, a type, a unit, a word, a name
+    for old, new in (("MATRIX_DIM 8 4", "MATRIX_DIM 8 5"), ("mmst_table2_cm_m 8 0.5", "mmst_table2_cm_m 9 0.5"),
+                     ("CURVE 0x0", "CURVE 0x1000"), ("FNC_VALUES 1 FLOAT32_IEEE", "FNC_VALUES 1 FLOAT64_IEEE"),
+                     ('"N/(m/s^2)"', '"N/(km/h)"'), ("row-major 2x2", "col-major 2x2"),
+                     ("SYMBOL_LINK \"mmst_table2_gain\"", "SYMBOL_LINK \"mmst_table2_gains\""),
+                     ("ADDRESSES ARE PLACEHOLDERS", "ADDRESSES ARE FINAL")):
+        assert text.count(old) >= 1, old
+        c = judge(text.replace(old, new, 1))
+        assert c.structure and not c.same, (old, c)
+
+
+def test_check_covers_the_a2l(tmp_path):
+    out = tmp_path / "gen"
+    spec = str(ROOT / "specs" / "mmst_table2.yaml")
+    r = CliRunner().invoke(app, ["synth", spec, "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    a2l = out / "mmst_table2" / "mmst_table2.a2l"
+    good = a2l.read_text()
+    assert "ASAP2_VERSION 1 71" in good
+    a2l.write_text(good.replace("mmst_table2_cm_gain 0.0 5000.0", "mmst_table2_cm_gain 0.0 5000.5"))
+    r = CliRunner().invoke(app, ["check", spec, "--out", str(out)])
+    assert r.exit_code == 1
+    assert f"stale: {a2l} (differs:" in r.output and "characteristic.gain: 5000.5 -> 5000.0" in r.output
+    assert "1 of 3 artifacts stale" in r.output
+    a2l.write_text(good)
+    r = CliRunner().invoke(app, ["check", spec, "--out", str(out)])
+    assert r.exit_code == 0, r.output

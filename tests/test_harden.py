@@ -66,9 +66,36 @@ def test_harden_with_threshold_codesign_converges_and_writes_a_spec_synth_design
     first = (gen / "small_hardened" / "small_hardened.h").read_bytes()
     assert run("synth", out, "--out", tmp_path / "gen2").exit_code == 0
     assert (tmp_path / "gen2" / "small_hardened" / "small_hardened.h").read_bytes() == first
-    # verify of the hardened design finds nothing above the limit (the last round's verdict).
+    # The record of the verify that converged (section 7): of this very spec, carried per grid
+    # point into the JSON with the search that found each peak.
+    from rolldesign.spec.schema import corpus_sha256, spec_sha256
+
+    rec = ls.spec.verification
+    assert rec is not None and rec.spec_sha256 == spec_sha256(ls.spec) == js["spec"]["sha256"]
+    assert rec.corpus_sha256 == corpus_sha256(ls.spec)
+    ver = entry["verification"]
+    assert ver["holds"] and ver["peak_ltr"] <= 1.0 and ver["corpus_sha256"] == rec.corpus_sha256
+    (case,) = ver["cases"]
+    assert case["controller"] == "proportional" and case["search"]["evaluations"] > 0
+    assert case["search"]["starts"][:2] == ["design_worst", "l1"] and case["search"]["seed"] > 0
+    # verify of the hardened spec is the verify harden ran last: the same seeds, the same peak.
     r = run("verify", out, "--out", tmp_path / "build")
     assert r.exit_code == 0, r.output
+    (vcase,) = [c for c in json.loads((tmp_path / "build" / "small_hardened" / "verify.json").read_text())["cases"]
+                if c["controller"] == "proportional"]
+    assert vcase["peak_ltr"] == case["peak_ltr"]
+    # An edit after hardening makes the record stale: refused with file, line and key, exit 2.
+    edited = out.read_text().replace("ltr_limit: 1.0", "ltr_limit: 0.99")
+    assert edited != out.read_text()
+    bad = tmp_path / "edited.yaml"
+    bad.write_text(edited)
+    r = run("synth", bad, "--out", tmp_path / "gen3")
+    assert r.exit_code == 2 and "verification.spec_sha256" in r.output and "harden" in r.output
+    assert not (tmp_path / "gen3").exists()
+    # Hardening the hardened spec under its own name keeps the corpus the spec still names.
+    r = run("harden", out, "--rounds", "2", "--name", "small_hardened")
+    assert r.exit_code == 0, r.output
+    assert corpus[0].is_dir() and load_spec(out).spec.verification is not None
 
 
 def test_harden_needs_a_design_section(tmp_path):

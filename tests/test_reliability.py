@@ -536,8 +536,9 @@ def test_stale_check_shows_a_short_diff_and_a_command_that_fixes_it(tmp_path, mo
     assert any(l.strip().startswith("vehicle.track_width_m: 1.5 -> 1.52") for l in lines)
     assert any(l.startswith("@@") for l in lines)
     assert any(l.startswith("+") and "1.52" in l for l in lines)  # the JSON's vehicle.track_width_m
-    assert len(lines) <= 2 * (40 + 2 + 23) + 1  # each diff cut at 40 lines, at most 22 reason lines
-    assert lines[-1].startswith("2 of 2 artifacts stale; regenerate with: ")
+    assert f"stale: {out}/mmst_table2/mmst_table2.a2l (differs:" in lines  # (it carries the spec hash)
+    assert len(lines) <= 3 * (40 + 2 + 23) + 1  # each diff cut at 40 lines, at most 22 reason lines
+    assert lines[-1].startswith("3 of 3 artifacts stale; regenerate with: ")
     cmd = shlex.split(lines[-1].split("regenerate with: ", 1)[1])
     assert cmd == ["rolldesign", "synth", str(spec), "--out", str(out)]
     assert cli(*cmd[1:]).exit_code == 0
@@ -550,7 +551,7 @@ def test_stale_check_with_default_specs_suggests_plain_synth(tmp_path, monkeypat
     reduced(tmp_path / "specs", file="car.yaml")
     r = cli("check")
     assert r.exit_code == 1 and "(missing)" in r.output
-    assert r.output.splitlines()[-1] == "2 of 2 artifacts stale; regenerate with: rolldesign synth"
+    assert r.output.splitlines()[-1] == "3 of 3 artifacts stale; regenerate with: rolldesign synth"
     assert cli("synth").exit_code == 0 and cli("check").exit_code == 0
 
 

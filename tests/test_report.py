@@ -199,6 +199,35 @@ def test_mmst_page_shows_table_14_beside_the_gains_and_the_elk_comparison(render
     assert "Adaptive against robust" in dom and "selected at the end in 2 of 2 runs" in dom
 
 
+@pytest.mark.parametrize("name", SPECS)
+def test_page_shows_the_braking_cost_on_the_standard_maneuvers(rendered, name):
+    """The section of analysis/compare.py: every standard maneuver at the grid's lowest and highest
+    CG height, and the ordinary drive, which under the |a_y| threshold law of both specs never
+    brakes; its peak |a_y| stays under 3 m/s^2 on the Table 2 car, and the page says that it does
+    not on the bus at 40 m/s."""
+    from rolldesign.analysis.compare import DRIVE_COLUMNS, MANEUVER_COLUMNS, STANDARD_MANEUVERS
+
+    dom = rendered[name]["dom"]
+    assert '<section id="braking-cost">' in dom and "Braking cost on standard maneuvers</a>" in dom
+    hs = sorted({p.params.h for p in design_for(name).points})
+    heights = [f"{h:.2f}" for h in dict.fromkeys((hs[0], hs[-1]))]
+    tables = _tables(dom)
+    rows = tables["Braking cost per true CG height and maneuver"]
+    assert rows[0] == list(MANEUVER_COLUMNS)
+    assert [r[:2] for r in rows[1:]] == [[h, n] for h in heights for n, _ in STANDARD_MANEUVERS]
+    col = {c: i for i, c in enumerate(MANEUVER_COLUMNS)}
+    for r in rows[1:]:
+        for who in ("adaptive", "robust"):
+            assert float(r[col[f"peak |LTR| {who}"]]) <= float(r[col["peak |LTR| none"]])
+            assert float(r[col[f"impulse {who} [N s]"]]) >= 0
+    drive = tables["Time spent braking in the ordinary drive"]
+    assert drive[0] == list(DRIVE_COLUMNS) and [r[0] for r in drive[1:]] == heights
+    assert all(r[3] == r[4] == "0.000" for r in drive[1:])
+    ordinary = all(float(r[1]) < 3.0 for r in drive[1:])
+    assert ordinary == (name == "mmst_table2")
+    assert ("it stays below 3 m/s^2" in dom) == ordinary and ("above the 3 m/s^2 of an ordinary drive" in dom) != ordinary
+
+
 def test_lmi_page_shows_table_1_beside_the_step_test(rendered):
     from rolldesign.design.slidingmode import TABLE1_NO_CONTROL, TABLE1_ROWS, TABLE1_SLIDING, paper_step_test
 

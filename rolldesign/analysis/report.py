@@ -6,7 +6,8 @@ the gain table with its binding scenarios, the LMI margins of the sliding-mode d
 reproductions where the spec is one of the bundled paper specs (by name: ``mmst_table2`` puts the
 MMST paper's table (14) beside the gains, ``lmi_bus`` the LMI paper's Table 1 beside
 ``slidingmode.paper_step_test``), the simulations of every maneuver of the spec for every
-controller, and an estimator study (the right model for every true CG height of the grid, and a
+controller, the braking cost on the standard maneuvers at the grid's lowest and highest CG height
+(``rolldesign.analysis.compare``), and an estimator study (the right model for every true CG height of the grid, and a
 seeded noise Monte Carlo). ``render_html`` gives it its shape (jinja2 template under
 ``rolldesign/report_templates/``).
 
@@ -411,6 +412,47 @@ def _study_maneuver(spec) -> str | None:
     return (outside or names)[0]
 
 
+def _braking_cost_section(d) -> Section:
+    """What braking costs on the standard maneuvers (``compare.braking_cost``) at the grid's lowest
+    and highest CG height: the adaptive gains (each point's own) against the robust one (the
+    worst-case point's), the uncontrolled car for reference, and the ordinary drive."""
+    from rolldesign.analysis.compare import (DRIVE_COLUMNS, MANEUVER_COLUMNS, ORDINARY_AY_LIMIT_MPS2,
+                                             STANDARD_MANEUVERS, braking_cost, drive_rows, maneuver_rows)
+
+    hs = sorted({p.params.h for p in d.points})
+    cost = braking_cost(d, (hs[0], hs[-1]) if len(hs) > 1 else (hs[0],))
+    lim = "unlimited" if math.isinf(cost.max_brake_force_n) else f"at most {_fmt(cost.max_brake_force_n)} N"
+    blocks = [_p(
+        f"The design's own loop (true state, no estimator: the gain laws compared, not the estimator) on "
+        f"{', '.join(n for n, _ in STANDARD_MANEUVERS)} at their default parameters (docs/maneuvers.md), "
+        f"{_fmt(cost.amplitude_deg)} deg at the steering wheel (the steering limit) and {_fmt(cost.speed_mps)} m/s, "
+        f"{_fmt(cost.maneuver_duration_s)} s at {_fmt(cost.time_step_s)} s steps (not the page's simulation length); "
+        f"activation {cost.activation}, speed law {cost.speed_dynamics}, brake force {lim}. The true vehicle is the "
+        "grid point of each height; adaptive: its own gain (the estimator on the right model), robust: the "
+        "worst-case point's gain. Impulse: the integral of |u| dt.")]
+    blocks.append(_t("Braking cost per true CG height and maneuver",
+                     MANEUVER_COLUMNS, [[Cell(x, numeric=i >= 2) for i, x in enumerate(r)] for r in maneuver_rows(cost)]))
+    for h in cost.heights_m:
+        a, r = ([cost.maneuver_cost(h, n, c) for n, _ in STANDARD_MANEUVERS] for c in ("proportional", "robust"))
+        ia, ir = sum(m.brake_impulse_ns for m in a), sum(m.brake_impulse_ns for m in r)
+        sa, sr = sum(m.speed_lost_mps for m in a), sum(m.speed_lost_mps for m in r)
+        share = "-" if ir == 0 else f"{100.0 * ia / ir:.0f} %"
+        blocks.append(_p(f"h = {h:g} m, over the four maneuvers: adaptive brake impulse {ia:.0f} N s against "
+                         f"{ir:.0f} N s robust ({share}), speed lost {sa:.2f} against {sr:.2f} m/s."))
+    dr = cost.drive
+    lim_ay = _fmt(ORDINARY_AY_LIMIT_MPS2)
+    verdict = (f"it stays below {lim_ay} m/s^2" if cost.drive_is_ordinary else
+               f"on this vehicle it reaches {cost.drive_peak_abs_ay_mps2:.2f} m/s^2, above the {lim_ay} m/s^2 of an "
+               "ordinary drive, so read its braking time as that of a brisker drive")
+    blocks.append(_p(
+        f"Ordinary drive: a {_fmt(dr.frequency_hz)} Hz sine of {_fmt(dr.amplitude_deg)} deg at the steering wheel for "
+        f"{_fmt(dr.duration_s)} s at {_fmt(cost.speed_mps)} m/s; peak |a_y| is the largest of the three runs: "
+        f"{verdict}. The goal is 0 s of braking."))
+    blocks.append(_t("Time spent braking in the ordinary drive", DRIVE_COLUMNS,
+                     [[Cell(x, numeric=i >= 1) for i, x in enumerate(r)] for r in drive_rows(cost)]))
+    return Section("braking-cost", "Braking cost on standard maneuvers", tuple(blocks))
+
+
 # --------------------------------------------------------------------------- content
 def _verify_section(d, result) -> Section:
     """The adversarial search of `rolldesign verify` (verify.run_verify), run by the caller."""
@@ -533,6 +575,8 @@ def report_content(d, *, monte_carlo_runs: int = DEFAULT_MONTE_CARLO_RUNS,
                    f"{', '.join(c.label for c in controllers)} (docs/simulate.md). Reproduce one with "
                    f"`rolldesign simulate specs/{d.source_file} --maneuver NAME`.")
     sections.append(Section("simulations", "Closed-loop simulations", tuple([sim_intro] + sim_blocks)))
+    if d.gains is not None:
+        sections.append(_braking_cost_section(d))
 
     if study_cases:
         blocks = [_p(f"The adaptive controller on '{study}' (until 1 s after it ends) with the true vehicle at "

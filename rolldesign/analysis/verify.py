@@ -81,9 +81,9 @@ from rolldesign.sim.kernel import (MIN_SPEED_MPS, Batch, LoopSettings, PlantTabl
                   simulate_batch, trace_reference)
 from rolldesign.spec.schema import Verify, recorded_csv_text
 
-__all__ = ["Attempt", "StartSpread", "ExactTrace", "VerifyCase", "VerifyResult", "run_verify", "verify_json",
-           "verify_files", "worst_input_files", "worst_input_name", "summary_table", "lever_text", "CONTROLLED",
-           "SAME_OPTIMUM"]
+__all__ = ["Attempt", "StartSpread", "ExactTrace", "VerifyCase", "VerifyResult", "CaseDone", "run_verify",
+           "verify_json", "verify_files", "worst_input_files", "worst_input_name", "summary_table", "lever_text",
+           "CONTROLLED", "SAME_OPTIMUM"]
 
 # Controllers whose violation makes `verify` fail (the uncontrolled car is the reference).
 CONTROLLED = ("proportional", "robust", "sliding")
@@ -263,6 +263,19 @@ class VerifyCase:
     t_s: np.ndarray
     delta_rad: np.ndarray
     trace: ExactTrace
+
+
+@dataclass(frozen=True)
+class CaseDone:
+    """What ``run_verify``'s ``on_case`` callback learns of a finished case (its ``VerifyCase``, with
+    the trace and the lever, comes in the result): the case's key and its exact worst peak."""
+
+    point: GridPoint
+    speed_mps: float
+    controller: str
+    gain: float
+    peak_ltr: float
+    breaks_limit: bool
 
 
 @dataclass(frozen=True)
@@ -715,7 +728,8 @@ def _spread(attempts) -> StartSpread:
                        median=float(np.median(vals)), worst=float(np.min(vals)), distinct_optima=optima)
 
 
-def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | None = None) -> VerifyResult:
+def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | None = None,
+               on_case: Callable[[int, int, CaseDone | None], None] | None = None) -> VerifyResult:
     """Search the worst steering input against every controller of ``spec.verify.controllers``, at
     every grid point and speed (``verify.speeds_mps``, default the design speeds).
 
@@ -724,7 +738,12 @@ def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | No
     design : Design
         A design with gains (a spec with a ``design`` section). Settings: ``design.spec.verify``.
     progress : callable ``(done, total, what)`` or None
-        Called after each case (for a progress bar); the core never prints.
+        Called after the global search and after each case (for a progress bar); the core never
+        prints.
+    on_case : callable ``(done, cases, case)`` or None
+        Called once before any search with ``(0, cases, None)`` (``cases``: how many cases the run
+        has), then after each case with ``(n, cases, CaseDone)``, n = 1 .. cases (for a log line
+        per case).
 
     Returns
     -------
@@ -780,6 +799,8 @@ def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | No
         raise SpecError((Problem("`sliding` needs the sliding-mode design: set sliding_mode.enabled: true "
                                  "(docs/sliding_mode.md)", path="verify.controllers"),))
     keys = [(i, float(v), c) for i in range(len(points)) for v in speeds for c in vs.controllers]
+    if on_case is not None:
+        on_case(0, len(keys), None)
     gains = [_gain_of(design, c, i) for i, _, c in keys]
     worst: list[_DesignWorst | None] = [None] * len(keys)
     gain_keys = [j for j, k in enumerate(keys) if k[2] != "sliding"]
@@ -926,6 +947,10 @@ def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | No
             t_s=su.t_nodes.copy(), delta_rad=bc[5].copy()))
         if progress is not None:
             progress(j + 1 + total - len(keys), total, where)
+        if on_case is not None:
+            on_case(j + 1, len(keys), CaseDone(point=pt, speed_mps=v, controller=ctrl, gain=gain,
+                                               peak_ltr=float(peaks[best]),
+                                               breaks_limit=bool(peaks[best] > su.exact.ltr_limit)))
 
     # The lever of every breaking controlled gain law: bisect its gain on its worst input.
     lever_js = [j for j, f in enumerate(found) if f["breaks_limit"] and f["controller"] in ("proportional", "robust")]

@@ -8,8 +8,6 @@ any change of meaning does (acados hashes a sorted JSON dump for the same reason
 
 from __future__ import annotations
 
-import hashlib
-import json
 from dataclasses import dataclass
 from pathlib import PurePath
 from typing import Any
@@ -20,7 +18,7 @@ from rolldesign.errors import DesignError
 from rolldesign.design.estimator import EstimatorBank, synthesize_bank
 from rolldesign.spec.grid import GridPoint, grid_points
 from rolldesign.model.vehicle import VehicleParams
-from rolldesign.spec.schema import Spec
+from rolldesign.spec.schema import Spec, canonical_spec_json, spec_sha256  # noqa: F401 (re-exported)
 
 
 @dataclass(frozen=True)
@@ -33,15 +31,6 @@ class Design:
     bank: EstimatorBank
     gains: Any  # gains.GainSchedule | None (None when the spec has no design section)
     sliding: Any  # slidingmode.SlidingModeDesign | None (None when sliding_mode.enabled is false)
-
-
-def canonical_spec_json(spec: Spec) -> str:
-    return json.dumps(spec.model_dump(mode="json", by_alias=True), sort_keys=True,
-                      separators=(",", ":"), allow_nan=False)
-
-
-def spec_sha256(spec: Spec) -> str:
-    return hashlib.sha256(canonical_spec_json(spec).encode("utf-8")).hexdigest()
 
 
 def design(spec: Spec, *, source_name: str) -> Design:

@@ -21,7 +21,9 @@ import numpy as np
 
 from rolldesign.design.compose import Design, design
 from rolldesign.errors import DesignError
-from rolldesign.spec.schema import Recorded, Spec, recorded_csv_text
+from rolldesign.analysis import adversary
+from rolldesign.spec.schema import (Recorded, Spec, VerifiedCase, VerifiedPoint, Verification, corpus_sha256,
+                                    recorded_csv_text)
 
 CONTROLLED = ("proportional", "robust", "sliding")
 
@@ -40,6 +42,22 @@ class HardenRound:
 
 
 @dataclass(frozen=True)
+class TradeoffRow:
+    """One grid height at one threshold harden designed with (section 4 of issue 12): what the
+    threshold costs in gain and in braking, and whether it held."""
+
+    threshold: float  # law_threshold's value
+    cg_height_m: float
+    gain: float  # physical, N per m/s^2, of the last design at this threshold; NaN: infeasible there
+    verify_peak: float  # that design's verify, peak |LTR_d| of the point's controlled cases (NaN: not verified)
+    drive_braking_s: float  # time braking in the ordinary drive (analysis.compare.OrdinaryDrive), adaptive gain
+    elk_impulse_ns: float  # brake impulse on the elk test at the spec's max speed, adaptive gain
+    # "shipped" (the hardened spec's threshold), "verify broke it" (the last design at this threshold:
+    # its verify peak), or "no gain up to gain_max holds the corpus" (it grew beyond every gain there)
+    status: str
+
+
+@dataclass(frozen=True)
 class HardenResult:
     spec: Spec  # the hardened spec (recorded maneuvers hold their samples)
     corpus: dict[str, str]  # maneuver name -> CSV text (recorded_csv_text)
@@ -47,6 +65,8 @@ class HardenResult:
     converged: bool
     design: Design  # of ``spec``
     verify: object  # verify.VerifyResult of ``design``
+    verification: Verification  # the record of ``verify`` (``spec`` does not hold it: it is written beside)
+    tradeoff: tuple[TradeoffRow, ...]  # per threshold tried (highest first), per CG height
 
 
 def _case_name(round_: int, case) -> str:
@@ -87,6 +107,7 @@ def _with(spec: Spec, *, maneuvers: dict, threshold: float, margin: float | None
     d = spec.design
     names = tuple(d.maneuvers) + tuple(n for n in maneuvers if n not in d.maneuvers and n not in spec.maneuvers)
     return spec.model_copy(update={
+
         "maneuvers": {**spec.maneuvers, **maneuvers},
         "design": d.model_copy(update={"maneuvers": names, "on_infeasible": "emit" if emit else d.on_infeasible,
                                        "ltr_margin": d.ltr_margin if margin is None else float(margin)}),
@@ -94,8 +115,88 @@ def _with(spec: Spec, *, maneuvers: dict, threshold: float, margin: float | None
     })
 
 
+def verification_record(d: Design, v) -> Verification:
+    """The record of verify result ``v`` of design ``d``: per grid point, every controlled case's
+    peak and the search that found it (starts, evaluations, the case seed)."""
+    seed = int(d.spec.verify.search.seed)
+    points = []
+    for p in d.points:
+        cases = tuple(VerifiedCase(
+            controller=c.controller, speed_mps=float(c.speed_mps), peak_ltr=float(c.peak_ltr), found_by=c.found_by,
+            starts=tuple(k for k, _ in c.spread.peaks),
+            evaluations=0 if c.search is None else int(c.search.evaluations),
+            seed=adversary.case_seed(d.spec_sha256, p.index, c.speed_mps, c.controller, seed))
+            for c in v.cases if c.point.index == p.index and c.controller in CONTROLLED)
+        if not cases:
+            raise DesignError("harden", f"verify ran no controlled case at {p.label}: add proportional to verify.controllers")
+        points.append(VerifiedPoint(grid_index=p.index, cases=cases))
+    return Verification(spec_sha256=d.spec_sha256, corpus_sha256=corpus_sha256(d.spec),
+                        ltr_limit=float(d.spec.limits.ltr_limit), points=tuple(points))
+
+
+def tradeoff_rows(tried: dict[float, tuple[Design, object] | None], infeasible_at: set[float],
+                  shipped: float) -> tuple[TradeoffRow, ...]:
+    """The trade-off table of the thresholds ``tried`` (threshold -> its last design and verify
+    result, None where none was verified): per CG height, gain, verify peak and braking cost;
+    ``infeasible_at``: thresholds where the corpus grew beyond every gain up to gain_max."""
+    from rolldesign.analysis.compare import braking_cost, point_at_height
+
+    rows: list[TradeoffRow] = []
+    for thr in sorted(tried, reverse=True):
+        got = tried[thr]
+        if got is None:
+            continue
+        d, v = got
+        heights = sorted({p.params.h for p in d.points})
+        cost = braking_cost(d, heights)
+        for h in heights:
+            # (at each height the point braking_cost simulates: the softest, least damped one)
+            p = point_at_height(d, h)
+            e = d.gains.entries[p.index]
+            peaks = [c.peak_ltr for c in v.cases if c.point.index == p.index and c.controller in CONTROLLED]
+            rows.append(TradeoffRow(
+                threshold=thr, cg_height_m=h, gain=float(e.gain) if e.feasible else math.nan,
+                verify_peak=max(peaks) if peaks else math.nan,
+                drive_braking_s=cost.drive_cost(h, "proportional").braking_time_s,
+                elk_impulse_ns=cost.maneuver_cost(h, "elk", "proportional").brake_impulse_ns,
+                status=_status(thr, shipped, infeasible_at)))
+    for thr in sorted(tried, reverse=True):
+        if tried[thr] is None:
+            rows.append(TradeoffRow(threshold=thr, cg_height_m=math.nan, gain=math.nan, verify_peak=math.nan,
+                                    drive_braking_s=math.nan, elk_impulse_ns=math.nan,
+                                    status=_status(thr, shipped, infeasible_at)))
+    return tuple(rows)
+
+
+def _status(thr: float, shipped: float, infeasible_at: set[float]) -> str:
+    if thr == shipped:
+        return "shipped"
+    if thr in infeasible_at:
+        return "no gain up to gain_max holds the corpus"
+    return "verify broke it"
+
+
+def _design_round(spec: Spec, *, maneuvers: dict, threshold: float, margin: float | None,
+                  source_name: str) -> tuple[Design, list[str]]:
+    """The design of the round in the hardened spec's own form (so that the verify of the round that
+    converges is the verify of the written spec: its seeds come from that spec's hash), and its
+    infeasible points (found with ``on_infeasible: emit`` when the spec's own setting raises)."""
+    try:
+        d = design(_with(spec, maneuvers=maneuvers, threshold=threshold, margin=margin, emit=False),
+                   source_name=source_name)
+    except DesignError as exc:
+        if exc.stage != "gains" or spec.design.on_infeasible == "emit":
+            raise
+        d = design(_with(spec, maneuvers=maneuvers, threshold=threshold, margin=margin), source_name=source_name)
+        infeasible = [e.point.label for e in d.gains.entries if not e.feasible]
+        if not infeasible:
+            raise exc
+        return d, infeasible
+    return d, [e.point.label for e in d.gains.entries if not e.feasible]
+
+
 def harden(spec: Spec, *, source_name: str, rounds: int, corpus_dir: str, threshold_step: float | None,
-           run_verify: Callable, margin: float | None = None,
+           run_verify: Callable, margin: float | None = None, name: str | None = None, description: str | None = None,
            progress: Callable[[HardenRound], None] | None = None) -> HardenResult:
     """Harden ``spec`` (module docstring).
 
@@ -116,6 +217,9 @@ def harden(spec: Spec, *, source_name: str, rounds: int, corpus_dir: str, thresh
         ``design.ltr_margin`` of the hardened spec (None: the spec's): the corpus is held at
         ``ltr_limit x (1 - margin)`` while verify judges against ``ltr_limit``, so that the
         adversary's next inputs, near those of the corpus, stay below the limit.
+    name, description : str, optional
+        Of the hardened spec (None: the spec's). Set before the first round: they enter the spec
+        hash that seeds verify, so the verify that converges is the verify of the spec written.
 
     Raises
     ------
@@ -124,6 +228,9 @@ def harden(spec: Spec, *, source_name: str, rounds: int, corpus_dir: str, thresh
     """
     if spec.design is None:
         raise DesignError("harden", "the spec has no design section: there are no gains to harden")
+    spec = spec.model_copy(update={"name": spec.name if name is None else name,
+                                   "description": spec.description if description is None else description,
+                                   "verification": None})
     limit = float(spec.limits.ltr_limit)
     ratio = float(spec.vehicle.steering_ratio)
     full_scale = float(spec.limits.max_steering_wheel_angle_deg)
@@ -131,12 +238,15 @@ def harden(spec: Spec, *, source_name: str, rounds: int, corpus_dir: str, thresh
     added: dict[str, Recorded] = {}
     corpus: dict[str, str] = {}
     history: list[HardenRound] = []
+    tried: dict[float, tuple[Design, object] | None] = {}  # threshold -> its last (design, verify), None: never verified
+    infeasible_at: set[float] = set()  # thresholds at which, in some round, no gain held the corpus
     lowered = False
     for r in range(1, rounds + 1):
-        work = _with(spec, maneuvers=added, threshold=threshold, margin=margin)
-        d = design(work, source_name=source_name)
-        infeasible = [e.point.label for e in d.gains.entries if not e.feasible]
+        d, infeasible = _design_round(spec, maneuvers=added, threshold=threshold, margin=margin,
+                                      source_name=source_name)
         while infeasible:
+            tried.setdefault(threshold, None)
+            infeasible_at.add(threshold)
             if threshold_step is None or threshold <= 0.0:
                 raise DesignError("harden", (
                     f"round {r}: no gain up to design.bisection.gain_max = {spec.design.bisection.gain_max:g} holds "
@@ -149,10 +259,10 @@ def harden(spec: Spec, *, source_name: str, rounds: int, corpus_dir: str, thresh
                                             f"with {key} = {threshold:g}; raise design.bisection.gain_max")
             threshold = lower
             lowered = True
-            work = _with(spec, maneuvers=added, threshold=threshold, margin=margin)
-            d = design(work, source_name=source_name)
-            infeasible = [e.point.label for e in d.gains.entries if not e.feasible]
+            d, infeasible = _design_round(spec, maneuvers=added, threshold=threshold, margin=margin,
+                                          source_name=source_name)
         v = run_verify(d)
+        tried[threshold] = (d, v)
         broken = [c for c in v.cases if c.controller in CONTROLLED and c.breaks_limit]
         controlled = [c.peak_ltr for c in v.cases if c.controller in CONTROLLED]
         new = {}
@@ -171,8 +281,9 @@ def harden(spec: Spec, *, source_name: str, rounds: int, corpus_dir: str, thresh
         if progress is not None:
             progress(rnd)
         if not broken:
-            final = _with(spec, maneuvers=added, threshold=threshold, margin=margin, emit=False)
-            return HardenResult(spec=final, corpus=corpus, rounds=tuple(history), converged=True, design=d, verify=v)
+            return HardenResult(spec=d.spec, corpus=corpus, rounds=tuple(history), converged=True, design=d, verify=v,
+                                verification=verification_record(d, v),
+                                tradeoff=tradeoff_rows(tried, infeasible_at, threshold))
         added.update(new)
     worst = max(history[-1].worst_peak, limit)
     raise DesignError("harden", (

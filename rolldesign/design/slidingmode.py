@@ -44,6 +44,8 @@ INPUT_UNITS = {"yaw_moment": "N m", "brake_force": "N"}
 # Relative accuracy demanded of the placed poles: an exact placement in double precision is far
 # better (1e-12); a miss beyond this means the pair is (nearly) uncontrollable.
 _PLACEMENT_RTOL = 1e-6
+# Poles this close (relative to their size) count as one repeated pole when a placement misses.
+_REPEAT_RTOL = 1e-3
 
 
 # --------------------------------------------------------------------------- results
@@ -277,7 +279,8 @@ def place_poles(a: np.ndarray, b: np.ndarray, poles: tuple[complex, ...], *, whe
     Raises
     ------
     DesignError
-        ("sliding_mode") if (A, B) is (numerically) uncontrollable or the placed poles miss.
+        ("sliding_mode") if (A, B) is (numerically) uncontrollable or the placed poles miss (the
+        message says whether a repeated pole is the cause: with one input, poles must be distinct).
     """
     n = a.shape[0]
     sc = lmi.balance(a, b)
@@ -304,9 +307,30 @@ def place_poles(a: np.ndarray, b: np.ndarray, poles: tuple[complex, ...], *, whe
     for p in poles:
         miss = float(np.min(np.abs(got - p)))
         if not miss <= _PLACEMENT_RTOL * scale:
-            raise DesignError("sliding_mode", f"{where}: pole placement missed pole {p:.6g} by {miss:.3g} "
-                                              f"(placed: {np.round(got, 3)}); (A, B) is nearly uncontrollable")
+            missed = f"{where}: pole placement missed pole {p:.6g} by {miss:.3g} (placed: {np.round(got, 3)})"
+            times = sum(1 for q in poles if abs(q - p) <= _REPEAT_RTOL * abs(p))
+            if times > 1:
+                # (A, B) passed the controllability test above: the cause is the repetition.
+                raise DesignError("sliding_mode", f"{missed}: the pole is requested {times} times, and with a single "
+                                                  f"input A - B K then has one Jordan block for it, whose eigenvalues "
+                                                  f"move under rounding by about eps^(1/{times}) of their size, so no "
+                                                  f"gain places them reliably. Poles must be distinct for pole placement "
+                                                  f"with one input: spread them in sliding_mode.poles, e.g. "
+                                                  f"{_spread_poles(poles)}")
+            raise DesignError("sliding_mode", f"{missed}; (A, B) is nearly uncontrollable")
     return sc.k_from_balanced(k_b)
+
+
+def _spread_poles(poles: tuple[complex, ...]) -> str:
+    """``poles`` with repeated ones moved apart, as a ``sliding_mode.poles`` value: the k-th copy
+    of a pole goes k x max(1, 5 % of its size) further left (conjugates move together, so the set
+    stays closed under conjugation). Copies are counted as ``place_poles`` counts them."""
+    out = []
+    for i, p in enumerate(poles):
+        k = sum(1 for q in poles[:i] if abs(q - p) <= _REPEAT_RTOL * abs(p))
+        step = max(1.0, float(np.round(0.05 * abs(p.real))))
+        out.append(f"[{p.real - k * step:g}, {p.imag:g}]")
+    return "[" + ", ".join(out) + "]"
 
 
 def sliding_poles(s_row: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -9,6 +9,9 @@ plus one ulp of its declared type (a noisy value near a rounding boundary rounds
 Numbers inside comments and JSON strings are printed rounded: they may differ by one unit of
 their last printed digit. Scales: an allowance is relative to the largest magnitude of the array
 holding the number (the innermost JSON list of numbers, the innermost C brace group).
+An A2L number (a limit) is compared with the allowance of the object holding it (``/begin
+CHARACTERISTIC name``, ``/begin AXIS_PTS name``, and the ``AXIS_DESCR`` inside one); keywords,
+names, strings and integers (dimensions, addresses) are structure.
 """
 
 from __future__ import annotations
@@ -269,6 +272,77 @@ def _header(acc: _Acc, a: str, b: str, model: NoiseModel | None, rtol: float | N
         acc.number(where, x.tok, y.tok, x.value, y.value, allowed, kind)
 
 
+# --------------------------------------------------------------------------- A2L (ASAP2)
+# Comments and quoted strings of ASAP2 text, in one left-to-right scan (a quote inside a comment
+# or a comment delimiter inside a string is not one).
+_A2L_TEXT_RE = re.compile(r'/\*.*?\*/|//[^\n]*|"(?:[^"\\]|\\.)*"', re.DOTALL)
+_A2L_WORD_RE = re.compile(r"/begin|/end|(?<![\w.])[A-Za-z_][\w.\[\]]*")
+# Blocks whose first parameter is the name of the object the numbers inside belong to.
+_A2L_OBJECTS = ("CHARACTERISTIC", "AXIS_PTS", "MEASUREMENT", "COMPU_METHOD", "RECORD_LAYOUT", "GROUP")
+
+
+def _a2l_literals(code: str, prefix: str) -> list[tuple[str, int, str]]:
+    """(number token, line, object key) of ASAP2 code (comments and strings blanked); the key is
+    ``characteristic.gain`` (kind and name lower-cased, prefix removed), with ``.axis_descr``
+    inside an AXIS_DESCR, or the innermost block's keyword outside an object."""
+    out = []
+    stack: list[str] = []  # keys of the open blocks
+    pending: str | None = None  # a /begin seen, its keyword not yet
+    naming: str | None = None  # an object block seen, its name not yet
+    for lineno, line in enumerate(code.split("\n"), start=1):
+        tokens = [(m.start(), "num", m.group()) for m in NUM_RE.finditer(line)]
+        tokens += [(m.start(), "word", m.group()) for m in _A2L_WORD_RE.finditer(line)]
+        for _, kind, tok in sorted(tokens):
+            if kind == "num":
+                out.append((tok, lineno, stack[-1] if stack else "(top)"))
+            elif tok == "/begin":
+                pending = ""
+            elif tok == "/end":
+                if stack:
+                    stack.pop()
+                naming = None
+            elif pending == "":
+                pending = None
+                if tok in _A2L_OBJECTS:
+                    naming = tok.lower()
+                    stack.append(naming)
+                elif tok == "AXIS_DESCR" and stack:
+                    stack.append(stack[-1] + ".axis_descr")
+                else:
+                    stack.append(tok.lower())
+            elif naming is not None:
+                stack[-1] = f"{naming}.{_strip_prefix(tok, prefix)}"
+                naming = None
+    return out
+
+
+def _a2l(acc: _Acc, a: str, b: str, model: NoiseModel | None, rtol: float | None, prefix: str) -> None:
+    ta, tb = _A2L_TEXT_RE.findall(a), _A2L_TEXT_RE.findall(b)
+
+    def blank(m):
+        return ("/**/" if m.group().startswith("/") else '""') + "\n" * m.group().count("\n")
+
+    code_a, code_b = _A2L_TEXT_RE.sub(blank, a), _A2L_TEXT_RE.sub(blank, b)
+    if len(ta) != len(tb) or NUM_RE.sub("#", code_a) != NUM_RE.sub("#", code_b):
+        acc.struct("A2L text other than numbers differs")
+        return
+    for x, y in zip(ta, tb):
+        if x != y:
+            line = a.count("\n", 0, a.find(x)) + 1
+            _printed_numbers(acc, f"line {line}: {'comment' if x.startswith('/') else 'string'}", x, y)
+    for (x, line, key), (y, _, _) in zip(_a2l_literals(code_a, prefix), _a2l_literals(code_b, prefix)):
+        if x == y:
+            continue
+        where = f"line {line}: {key}"
+        if _is_int(x) or _is_int(y):
+            acc.struct(f"{where}: {x} vs {y} (an integer)")
+            continue
+        u, v = float(x), float(y)
+        allowance = None if model is None else model.for_a2l(key)
+        allowed, kind = _limit(allowance, rtol, u, v, max(abs(u), abs(v)))
+        acc.number(where, x, y, u, v, allowed, kind)
+
+
 # --------------------------------------------------------------------------- entry point
 def compare(rel: str, actual: str, expected: str, model: NoiseModel | None, *, rtol: float | None = None) -> Comparison:
     """Compare an artifact on disk (``actual``) with the one the spec gives (``expected``).
@@ -276,7 +350,7 @@ def compare(rel: str, actual: str, expected: str, model: NoiseModel | None, *, r
     Parameters
     ----------
     rel : str
-        ``N/N.h`` or ``N/N.json`` (the suffix picks the parser; N is the C prefix).
+        ``N/N.h``, ``N/N.json`` or ``N/N.a2l`` (the suffix picks the parser; N is the C prefix).
     model : NoiseModel or None
         The allowances (``emit.noise.noise_model`` of the fresh design); None with ``rtol``.
     rtol : float, optional
@@ -295,6 +369,8 @@ def compare(rel: str, actual: str, expected: str, model: NoiseModel | None, *, r
         _json(acc, ja, jb, "", "", model, rtol, None)
     elif rel.endswith((".h", ".c")):
         _header(acc, actual, expected, model, rtol, rel.split("/")[0])
+    elif rel.endswith(".a2l"):
+        _a2l(acc, actual, expected, model, rtol, rel.split("/")[0])
     else:
         acc.struct("differs (a file compared byte for byte)")
     return acc.result()

@@ -123,6 +123,26 @@ def _estimator(d: Design) -> dict[str, Any]:
     }
 
 
+def _verified_point(d: Design, index: int) -> dict[str, Any] | None:
+    """What verified this grid point's gain (the spec's ``verification`` record, written by
+    ``rolldesign harden``; the loader refused it unless it is of this very spec), or None."""
+    rec = d.spec.verification
+    if rec is None:
+        return None
+    (point,) = [p for p in rec.points if p.grid_index == index]
+    return {
+        "peak_ltr": max(c.peak_ltr for c in point.cases),
+        "ltr_limit": rec.ltr_limit,
+        "holds": all(c.peak_ltr <= rec.ltr_limit for c in point.cases),
+        "cases": [{"controller": c.controller, "speed_mps": c.speed_mps, "peak_ltr": c.peak_ltr, "found_by": c.found_by,
+                   "search": {"starts": list(c.starts), "evaluations": c.evaluations, "seed": c.seed}}
+                  for c in point.cases],
+        "corpus_sha256": rec.corpus_sha256,
+        "spec_sha256": rec.spec_sha256,
+        "is": "a lower bound of the worst case over the steering limits (an adversarial search, not a certificate)",
+    }
+
+
 def _gains(d: Design) -> dict[str, Any]:
     g = d.gains
     sgn = gain_sign_factor(d)
@@ -150,6 +170,7 @@ def _gains(d: Design) -> dict[str, Any]:
                     "t_peak_s": _num(e.t_peak_s),
                 },
                 "bisection_steps": int(e.bisection_steps),
+                "verification": _verified_point(d, e.point.index),
             }
         )
     act = d.spec.controller.activation

@@ -47,6 +47,11 @@ the computation (docs/golden.md has the table with the measurements behind it):
 A float32 literal of the header may in addition differ by one float32 ulp: a value within its
 allowance of a float32 rounding boundary rounds to either neighbour.
 
+The A2L (``N/N.a2l``) holds no table values, only each object's limits and its axis's limits:
+spec values (the grid's ends, the bisection's ``gain_max`` rounded up to the table type), the
+ranges the runtime accepts, or the table type's range. They are ``exact``: the file is the same
+on every machine, and a limit that moves is a change of the spec.
+
 Strings, integers, booleans, keys, list lengths and all text of the header other than numbers
 are structure and must be identical (the spec's SHA-256 among them: any spec change is a change).
 Numbers inside comments and messages are printed rounded, so they may differ by one unit of
@@ -87,12 +92,16 @@ class NoiseModel:
 
     ``json_rules``: (regex on the JSON path with list indices written ``[]``, class name),
     first match wins. ``header_rules``: (regex on the C symbol without the vehicle prefix,
-    lower-cased, class name). ``classes``: class name -> Allowance.
+    lower-cased, class name). ``a2l_rules``: (regex on ``kind.symbol`` of the A2L object holding
+    the number, kind and symbol lower-cased, the symbol without the prefix, ``.axis_descr``
+    appended inside its axis: ``characteristic.gain.axis_descr``, class name).
+    ``classes``: class name -> Allowance.
     """
 
     classes: dict[str, Allowance]
     json_rules: tuple[tuple[re.Pattern, str], ...]
     header_rules: tuple[tuple[re.Pattern, str], ...]
+    a2l_rules: tuple[tuple[re.Pattern, str], ...] = ()
 
     def for_json(self, path: str) -> Allowance | None:
         """The allowance of the number at ``path`` (indices as ``[]``), None if unclassified."""
@@ -104,6 +113,14 @@ class NoiseModel:
     def for_symbol(self, symbol: str) -> Allowance | None:
         for rx, kind in self.header_rules:
             if rx.fullmatch(symbol):
+                return self.classes[kind]
+        return None
+
+    def for_a2l(self, key: str) -> Allowance | None:
+        """The allowance of a number of the A2L object ``key`` (``characteristic.gain``), None if
+        unclassified."""
+        for rx, kind in self.a2l_rules:
+            if rx.fullmatch(key):
                 return self.classes[kind]
         return None
 
@@ -130,6 +147,8 @@ _JSON_RULES = _rules([
     (r"gains\.entries\[\]\.peak_ltr_certified_speed_mps", "exact"),
     (r"gains\.entries\[\]\.binding_scenario\.(steering_fraction|speed_mps)", "exact"),
     (r"gains\.entries\[\]\.binding_scenario\.t_peak_s", "time"),
+    # (copied from the spec's verification record, which is text: the same on every machine)
+    (r"gains\.entries\[\]\.verification\..*", "exact"),
     (r"sliding_mode\.(boundary_layer|decay_rate_per_s|eps0|f_bar|lmi_margin|speeds_mps(\[\])?)", "exact"),
     (r"sliding_mode\.(b\[\]|brake_force_per_input)", "closed_form"),
     (r"sliding_mode\.scaling\.(state_scale\[\]|input_scale)", "closed_form"),
@@ -160,6 +179,24 @@ _HEADER_RULES = _rules([
 ])
 
 
+# A2L objects (kind.symbol, prefix removed, lower-cased) -> class. Their numbers are limits
+# (rolldesign.emit.a2l): copies of spec values or constants, never a computed table value.
+# tests/test_golden.py checks that every float of the bundled specs' A2L has a class.
+_A2L_RULES = _rules([
+    # the CG-height axis and the per-model curves over it: the grid's ends; the gain's upper
+    # limit: design.bisection.gain_max rounded up to the table type
+    (r"axis_pts\.bank_cg_height_m", "exact"),
+    (r"characteristic\.(gain|gain_peak_ltr|gain_feasible)(\.axis_descr)?", "exact"),
+    # the bank's tables: the grid's ends, or the table type's range
+    (r"characteristic\.bank_(ad|bd|cg_height_m|roll_stiffness|roll_damping)", "exact"),
+    # #define constants: the ranges rd_init accepts (0 .. 1 for the decay and the LTR levels)
+    (r"characteristic\.(sample_time_s|mmst_\w+|initial_model|ltr_limit|max_brake_force_n)", "exact"),
+    (r"characteristic\.(activation_threshold_mps2|ltr_(on|off)_level|min_on_samples|ltr_mgt_n)", "exact"),
+    # sliding mode: the design speeds' ends, or the table type's range
+    (r"characteristic\.sm_\w+", "exact"),
+])
+
+
 def noise_model(design) -> NoiseModel:
     """The allowances of ``design``'s artifacts (module docstring), from its spec's settings."""
     spec = design.spec
@@ -183,4 +220,4 @@ def noise_model(design) -> NoiseModel:
     # K is placed (a linear solve) or comes out of the synthesis LMI (15).
     k_kind = "linear_algebra" if spec.sliding_mode.gain_method == "pole_placement" else "lmi"
     classes["gain_k"] = classes[k_kind]
-    return NoiseModel(classes=classes, json_rules=_JSON_RULES, header_rules=_HEADER_RULES)
+    return NoiseModel(classes=classes, json_rules=_JSON_RULES, header_rules=_HEADER_RULES, a2l_rules=_A2L_RULES)

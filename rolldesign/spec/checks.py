@@ -14,7 +14,7 @@ import math
 import re
 from collections.abc import Mapping
 
-from rolldesign.errors import Problem
+from rolldesign.errors import Problem, clip
 from rolldesign.spec import schema as spec_mod
 from rolldesign.spec.schema import (MAX_AXIS_VALUES, MAX_BANK_SIZE, MAX_BISECTION_STEPS, MAX_C_COUNT, MAX_ROLL_TIME_CONSTANT_S,
                    MAX_SIM_STEPS, MIN_SAMPLE_TIME_S, SCHEMA_VERSION, AxisRange, Spec, axis_range_is_exact, axis_values)
@@ -152,6 +152,7 @@ def physical_checks(spec: Spec, lines: Mapping[str, int]) -> list[Problem]:
         _check_roll_stability(spec, add)
     _check_estimator(spec, bank, add)
     _check_design(spec, add)
+    _check_verification(spec, bank, add)
     # The C range is the most generic rule: a value already reported (mass_kg: 5e-324 is below
     # the mass bound) gets the specific message only.
     reported = {p.path for p in out}
@@ -163,6 +164,37 @@ def physical_checks(spec: Spec, lines: Mapping[str, int]) -> list[Problem]:
 
     _check_float_range(spec, add_unreported)
     return out
+
+
+# --------------------------------------------------------------------------- verification record
+def _check_verification(spec: Spec, n_points: int | None, add) -> None:
+    """The ``verification`` record (written by ``rolldesign harden``) must be of this very spec:
+    a record that no longer applies is refused, not shipped as a guarantee."""
+    rec = spec.verification
+    if rec is None:
+        return
+    if spec.design is None:
+        add("verification", "a verification record needs the design section it verified (there are no gains)")
+        return
+    sha = spec_mod.spec_sha256(spec)
+    if rec.spec_sha256 != sha:
+        add("verification.spec_sha256",
+            f"the record is of the spec with sha256 {rec.spec_sha256[:12]}..., this spec's is {sha[:12]}...: "
+            "the spec changed after `rolldesign harden` verified it, so its verified peaks no longer apply. "
+            "To change: run rolldesign harden on the source spec again, or delete the verification section "
+            "(the artifacts then claim no verified peak)")
+        return
+    corpus = spec_mod.corpus_sha256(spec)
+    if rec.corpus_sha256 != corpus:
+        add("verification.corpus_sha256", f"is {rec.corpus_sha256[:12]}..., the design set's recorded inputs hash to "
+                                          f"{corpus[:12]}...; the record was edited: run rolldesign harden again")
+    if rec.ltr_limit != spec.limits.ltr_limit:
+        add("verification.ltr_limit", f"is {rec.ltr_limit:g}, limits.ltr_limit is {spec.limits.ltr_limit:g}; "
+                                      "the record was edited: run rolldesign harden again")
+    indices = [p.grid_index for p in rec.points]
+    if n_points is not None and sorted(indices) != list(range(n_points)):
+        add("verification.points", f"must hold each of the {n_points} grid points once (grid_index 0 .. "
+                                   f"{n_points - 1}), got {sorted(indices)}; the record was edited: run rolldesign harden again")
 
 
 # --------------------------------------------------------------------------- name
@@ -419,7 +451,7 @@ def _check_estimator(spec: Spec, bank: int | None, add) -> None:
         if init.index is None:
             add(f"{base}.index", "required key missing: policy 'index' needs the index of the initial grid point")
         elif bank is not None and init.index >= bank:
-            add(f"{base}.index", f"must be < the bank size {bank} (indices 0..{bank - 1}), got {init.index}")
+            add(f"{base}.index", f"must be < the bank size {bank} (indices 0..{bank - 1}), got {clip(str(init.index))}")
     elif init.index is not None:
         add(f"{base}.index", f"only allowed with policy 'index' (policy is {init.policy!r}); remove it or "
                              "set policy: index")

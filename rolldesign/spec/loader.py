@@ -25,6 +25,7 @@ import os
 import posixpath
 import re
 import stat
+import sys
 import types
 import typing
 from collections.abc import Mapping
@@ -37,7 +38,7 @@ from pydantic import BaseModel, ValidationError
 
 from rolldesign.spec import checks
 from rolldesign.spec import recorded
-from rolldesign.errors import Problem, SpecError
+from rolldesign.errors import Problem, SpecError, clip
 from rolldesign.spec.schema import LOADER_FILLED, Recorded, Spec
 
 # A spec is a few kB; the cap bounds what we read from a wrong path (a log file, /dev/zero).
@@ -63,17 +64,27 @@ _BaseLoader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 class _Loader(_BaseLoader):  # type: ignore[misc, valid-type]
     """Safe loader used only to compose node trees (never to construct objects).
 
-    PyYAML resolves plain scalars by YAML 1.1 rules, under which ``1e-3`` and ``1.0e3`` are
-    *strings* (1.1 wants a dot and a signed exponent). Units in this schema invite exactly that
+    PyYAML resolves plain scalars by YAML 1.1 rules, under which ``1e-3``, ``1.0e3`` and ``.5e3``
+    are *strings* (1.1 wants a dot and a signed exponent). Units in this schema invite exactly that
     notation (``lmi_margin: 1e-6``), so YAML 1.2 exponent floats are resolved as floats too.
+    YAML 1.1's other number forms (hex, octal, binary, ``_`` separators, base 60) still resolve
+    as numbers here; ``_Builder`` refuses them (``_number_form_problem``).
     """
 
 
 _Loader.add_implicit_resolver(
     _FLOAT,
-    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
-    list("-+0123456789"),
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
+    list("-+.0123456789"),
 )
+
+# The number forms a spec accepts (docs/spec.md, "How a spec is read"): plain decimal, with an
+# optional fraction and exponent: 1300, -2, 0.85, .5, 1., 1.5e-3, 1e6. ``.inf`` and ``.nan`` pass
+# here and are refused by the schema (must be finite).
+_DECIMAL = re.compile(r"[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][-+]?[0-9]+)?")
+_INF_NAN = re.compile(r"[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN)")
+# YAML 1.1 reads an integer with a leading zero as octal (0130 is 88).
+_OCTAL = re.compile(r"[-+]?0[0-9_]+")
 
 
 @dataclass(frozen=True)
@@ -118,6 +129,7 @@ def load_spec(path: str | os.PathLike[str]) -> LoadedSpec:
         With every problem of the first failing stage (file, YAML, schema, physical checks).
     """
     source = os.fspath(path)
+    _check_file_name(source)
     p = Path(source)
     if p.is_dir():
         _fail(source, "is a directory, not a spec file")
@@ -162,6 +174,7 @@ def load_spec_text(text: str | bytes, source_name: str) -> LoadedSpec:
     SpecError
         As ``load_spec``.
     """
+    _check_file_name(source_name)
     if isinstance(text, str):
         try:
             data = text.encode("utf-8")
@@ -180,6 +193,42 @@ def init_spec_text() -> str:
 # --------------------------------------------------------------------------- the stages
 def _fail(source: str, message: str, *, line: int | None = None, column: int | None = None) -> typing.NoReturn:
     raise SpecError([Problem(message, file=source, line=line, column=column)])
+
+
+def _check_file_name(source: str) -> None:
+    """Refuse a spec whose file name (the last component, which the artifacts record: the JSON's
+    ``spec.file``, a comment and a string of the header) is not UTF-8.
+
+    On POSIX a file name is bytes; Python hands a non-UTF-8 one over with lone surrogates
+    (``b"\\xff.yaml"`` arrives as ``"\\udcff.yaml"``), which would end up in a JSON and a C file
+    that must be UTF-8 text. An escaped spelling (``\\xff.yaml``) would record a name that is not
+    the file's, so the spec is refused and the user renames it. Directories are not recorded:
+    any directory name is fine.
+    """
+    name = os.path.basename(source)
+    try:
+        name.encode("utf-8")
+        return
+    except UnicodeEncodeError:
+        pass
+    try:
+        os.fsencode(name).decode("utf-8")
+        why = "it holds a lone surrogate"  # pragma: no cover - a UTF-8 name encodes above
+    except UnicodeDecodeError as e:
+        why = f"invalid byte 0x{e.object[e.start]:02x}"
+    except UnicodeEncodeError:  # surrogates that no file system made (a str from code)
+        why = "it holds a lone surrogate"
+    _fail(_escaped(source), f"the file name '{_escaped(name)}' is not UTF-8 ({why}): the artifacts record it "
+                            "(the JSON's spec.file, the header's comment) and they are UTF-8 text; rename the file "
+                            "(e.g. letters, digits, '_', '-' and '.yaml')")
+
+
+def _escaped(name: str) -> str:
+    """A file name as text, its non-UTF-8 bytes as ``\\xff`` (lone surrogates as ``\\udcff``)."""
+    try:
+        return os.fsencode(name).decode("utf-8", "backslashreplace")
+    except UnicodeEncodeError:
+        return name.encode("utf-8", "backslashreplace").decode("ascii")
 
 
 def _load_bytes(data: bytes, source: str) -> LoadedSpec:
@@ -270,7 +319,7 @@ def _node_kind(node: yaml.Node) -> str:
         return "a list"
     if isinstance(node, yaml.MappingNode):
         return "a mapping"
-    return f"a scalar ({node.value[:40]!r})"
+    return f"a scalar ({clip(node.value, quoted=True)})"
 
 
 def _show_tag(tag: str) -> str:
@@ -353,8 +402,8 @@ class _Builder:
             line = key_node.start_mark.line + 1
             p = _join(path, key)
             if key in first_line:
-                self._problem(f"duplicate key {key!r} (first at line {first_line[key]}, again at line {line}); "
-                              f"each key may appear once", p, key_node)
+                self._problem(f"duplicate key {clip(key, quoted=True)} (first at line {first_line[key]}, "
+                              f"again at line {line}); each key may appear once", p, key_node)
                 continue
             first_line[key] = line
             # setdefault: through an alias the same path may be walked again; the first
@@ -373,38 +422,118 @@ class _Builder:
         if node.tag == _STR:
             return node.value
         if node.tag in (_INT, _FLOAT, _BOOL, _NULL, _TIMESTAMP):
-            value = self._scalar(node, path)
-            self._problem(f"keys must be strings, got {_show_typed(value)} as a key (from {node.value!r}); "
-                          f"quote it if it is meant as text: '{node.value}'", _join(path, node.value), node)
+            try:
+                value = node.value if node.tag == _TIMESTAMP else self._construct(node)
+            except (ValueError, yaml.YAMLError):
+                value = node.value
+            self._problem(f"keys must be strings, got {_show_typed(value)} as a key (from "
+                          f"{clip(node.value, quoted=True)}); quote it if it is meant as text: '{clip(node.value)}'",
+                          _join(path, node.value), node)
             return None
         self._bad_tag(node, path)
         return None
+
+    def _construct(self, node: yaml.ScalarNode) -> object:
+        """The value of a null, bool, int or float scalar, by the SafeConstructor's converters for
+        the standard scalar tags only (they read node.value; nothing else of PyYAML's construction
+        machinery is reached). Raises ValueError (or a YAMLError) on text that does not parse."""
+        tag = node.tag
+        if tag == _NULL:
+            return None
+        if tag == _BOOL:
+            return self._scalars.construct_yaml_bool(node)
+        if tag == _INT:
+            return self._scalars.construct_yaml_int(node)
+        return self._scalars.construct_yaml_float(node)
 
     def _scalar(self, node: yaml.ScalarNode, path: str) -> object:
         tag = node.tag
         if tag in (_STR, _TIMESTAMP):
             return node.value
-        # The SafeConstructor's converters for the standard scalar tags only (they read
-        # node.value; nothing else of PyYAML's construction machinery is reached).
-        try:
-            if tag == _NULL:
+        if tag not in (_NULL, _BOOL, _INT, _FLOAT):
+            self._bad_tag(node, path)
+            return None
+        if tag in (_INT, _FLOAT):
+            why = self._number_form_problem(node)
+            if why is None and tag == _INT and len(node.value.lstrip("+-")) > _MAX_DOUBLE_DIGITS:
+                # Before int(): Python refuses to parse more than 4300 digits (and so does the range).
+                why = _out_of_range(node.value)
+            if why is not None:
+                self._problem(why, path, node)
                 return None
-            if tag == _BOOL:
-                return self._scalars.construct_yaml_bool(node)
-            if tag == _INT:
-                return self._scalars.construct_yaml_int(node)
-            if tag == _FLOAT:
-                return self._scalars.construct_yaml_float(node)
+        try:
+            value = self._construct(node)
         except (ValueError, yaml.YAMLError):
             # An explicit tag on text that does not parse (`!!int abc`).
-            self._problem(f"{node.value!r} is not a valid {_show_tag(tag)}", path, node)
+            self._problem(f"{clip(node.value, quoted=True)} is not a valid {_show_tag(tag)}", path, node)
             return None
-        self._bad_tag(node, path)
-        return None
+        if tag == _INT and abs(value) > sys.float_info.max:
+            self._problem(_out_of_range(node.value), path, node)
+            return None
+        return value
+
+    def _number_form_problem(self, node: yaml.ScalarNode) -> str | None:
+        """Why a number is written in a form a spec does not take, and what to write; or None.
+
+        A spec takes plain decimal numbers and scientific notation (``_DECIMAL``). YAML 1.1 (what
+        PyYAML implements) also reads hex ``0x514``, binary ``0b...``, octal ``02424``, ``_``
+        separators ``1_300`` and base 60 ``21:40`` as numbers, all of them 1300: in a physical spec
+        each is far more likely a typo or a surprise than meant (YAML 1.2 reads most as text, and
+        a leading zero silently changes the value), so each is refused with its decimal spelling.
+        """
+        text = node.value
+        octal = node.tag == _INT and _OCTAL.fullmatch(text) is not None
+        if not octal and (_DECIMAL.fullmatch(text) or (node.tag == _FLOAT and _INF_NAN.fullmatch(text))):
+            return None
+        shown = clip(text)
+        rule = "a spec takes plain decimal numbers and scientific notation (1300, 0.85, 1.5e-3)"
+        reading = self._reading(node)
+        if octal:
+            sign = "-" if text.startswith("-") else ""
+            decimal = clip(sign + (text.lstrip("+-").replace("_", "").lstrip("0") or "0"))
+            v12 = "" if "_" in text else f", while YAML 1.2 reads {decimal}"
+            read = f" ({shown} = {reading}{v12})" if reading is not None else ""
+            alt = f" (or {reading} if octal was meant)" if reading is not None and reading != decimal else ""
+            return f"a leading zero makes YAML 1.1 read an integer as octal{read}; {rule}: write {decimal}{alt}"
+        body = text.lstrip("+-").lower()
+        value = f" ({reading})" if reading is not None else ""
+        write = f"write {reading}" if reading is not None else "write it in decimal"
+        if body.startswith("0x"):
+            return f"{shown} is a hexadecimal number{value}; {rule}: {write}"
+        if body.startswith("0b"):
+            return f"{shown} is a binary number{value}; {rule}: {write}"
+        if ":" in text:
+            read = f"YAML 1.1 reads it as {reading}" if reading is not None else "YAML 1.1 reads it as a number"
+            return (f"{shown} is a base-60 (sexagesimal) number like a time of day: {read}, YAML 1.2 as text; "
+                    f"{rule}: {write} if that is what you meant (a time or a ratio must be converted to the key's unit)")
+        if "_" in text:
+            plain = text.replace("_", "")
+            if _DECIMAL.fullmatch(plain):
+                write = f"write {clip(plain)}"
+            return (f"{shown} has '_' digit separators, which YAML 1.1 drops and YAML 1.2 reads as text; "
+                    f"{rule}: {write}")
+        return f"{shown} is not a plain decimal number; {rule}: {write}"  # pragma: no cover - YAML 1.1 has no other
+
+    def _reading(self, node: yaml.ScalarNode) -> str | None:
+        """The value YAML 1.1 gives a number, as decimal text (clipped); None if it does not parse."""
+        try:
+            value = self._construct(node)
+            return clip(repr(value) if isinstance(value, float) else str(value))
+        except (ValueError, yaml.YAMLError):  # text that does not parse, or an int beyond 4300 digits
+            return None
 
     def _bad_tag(self, node: yaml.Node, path: str) -> None:
         self._problem(f"YAML tag {_show_tag(node.tag)!r} is not allowed (a spec holds plain mappings, lists, "
                       f"strings, numbers, booleans and null; tags are never executed)", path, node)
+
+
+# The largest double, 1.797...e308, has 309 digits: an integer with more cannot be a spec's number.
+_MAX_DOUBLE_DIGITS = len(str(int(sys.float_info.max)))
+
+
+def _out_of_range(text: str) -> str:
+    return (f"must be at most {sys.float_info.max!r} in magnitude (the largest double; rolldesign computes "
+            f"in doubles), got {clip(text)}")
 
 
 # --------------------------------------------------------------------------- recorded steering files
@@ -548,15 +677,68 @@ def _with_records(values: dict, records: list[_Record]) -> dict:
 
 # --------------------------------------------------------------------------- schema errors
 def _validate(values: dict, lines: Mapping[str, int], source: str) -> Spec:
+    found: dict[str, Problem] = {}
+    _field_name_keys(values, Spec, "", lines, source, found)
     try:
-        return Spec.model_validate(values)
+        spec = Spec.model_validate(values)
     except ValidationError as exc:
         errs = exc.errors(include_url=False)
         # Keys the loader fills in fail only as an echo of another problem (their file or the
         # steering limit is wrong, and that is reported); never drop every error, though.
         kept = [e for e in errs if not _is_echo(e) and not _is_loader_filled(e)] or list(errs)
         problems = [_translate(err, values, lines, source) for err in kept]
+        problems += [p for path, p in found.items() if path not in {q.path for q in problems}]
         raise SpecError(_sorted(problems)) from None
+    if found:
+        raise SpecError(_sorted(list(found.values())))
+    return spec
+
+
+def _field_name_keys(value: object, tp: object, path: str, lines: Mapping[str, int], source: str,
+                     out: dict[str, Problem]) -> None:
+    """Keys written as a field's Python name where the spec's key is its alias (``from_`` for
+    ``from``), into ``out`` by key path. The model accepts both (``populate_by_name``, so code can
+    write ``AxisRange(from_=...)``); a spec file takes only the documented key."""
+    tp = _unwrap(tp)
+    origin = typing.get_origin(tp)
+    if _is_leaf(tp):
+        return
+    if _is_union(tp):
+        for member in typing.get_args(tp):
+            if member is not type(None):
+                _field_name_keys(value, member, path, lines, source, out)
+        return
+    if _is_model(tp) and isinstance(value, dict):
+        fields = {(f.alias or name): f for name, f in tp.model_fields.items()}
+        for key, v in value.items():
+            p = _join(path, key)
+            field = fields.get(key)
+            if field is None and key in tp.model_fields and tp.model_fields[key].alias:
+                alias = tp.model_fields[key].alias
+                out.setdefault(p, Problem(
+                    f"unknown key {key!r}: write {alias!r} ({key!r} is this key's name inside rolldesign's Python "
+                    f"code, not a spec key)", path=p, file=source, line=lines.get(p)))
+                field = tp.model_fields[key]
+            if field is not None:
+                _field_name_keys(v, field.annotation, p, lines, source, out)
+        return
+    if origin is dict and isinstance(value, dict):
+        for key, v in value.items():
+            _field_name_keys(v, typing.get_args(tp)[1], _join(path, key), lines, source, out)
+    elif origin is tuple and isinstance(value, tuple):
+        args = typing.get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis and _is_leaf(args[0]):
+            return  # numbers (200000 recorded samples, say): nothing inside
+        for i, v in enumerate(value):
+            item = args[0] if len(args) == 2 and args[1] is Ellipsis else (args[i] if i < len(args) else None)
+            if item is not None:
+                _field_name_keys(v, item, _join(path, i), lines, source, out)
+
+
+def _is_leaf(tp: object) -> bool:
+    """The type holds no keys: a number, a string, a literal (not a model, union, dict or tuple)."""
+    tp = _unwrap(tp)
+    return not (_is_union(tp) or _is_model(tp) or typing.get_origin(tp) in (dict, tuple))
 
 
 def _is_echo(err: Mapping) -> bool:
@@ -717,9 +899,11 @@ def _show(v: object) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, str):
-        return repr(v if len(v) <= 60 else v[:57] + "...")
+        return clip(v, quoted=True)
     if isinstance(v, (int, float)):
-        return repr(v)  # as written: 2.0 stays 2.0 (it matters for "must be an integer")
+        # As written: 2.0 stays 2.0 (it matters for "must be an integer"); a long integer is clipped
+        # (the builder keeps integers within the range of a double, at most 309 digits).
+        return clip(repr(v))
     if isinstance(v, dict):
         return "a mapping"
     if isinstance(v, (tuple, list)):
@@ -790,7 +974,7 @@ def _message(kind: str, raw: tuple, segs: list, value: object, ctx: Mapping, fal
         hint = _suggest(key, allowed)
         if not hint and allowed:
             hint = f" (allowed here: {_choices(allowed)})"
-        return f"unknown key {key!r}{hint}"
+        return f"unknown key {clip(key, quoted=True)}{hint}"
     if kind == "literal_error":
         if segs == ["schema_version"]:
             return f"unsupported schema version {_show(value)}; this rolldesign reads schema_version 1"

@@ -11,6 +11,7 @@ are strict (``"1300"`` is not a number, ``true`` is not a number) and must be fi
 from __future__ import annotations
 
 import hashlib
+import json
 import math
 from functools import cached_property
 from typing import TYPE_CHECKING, Annotated, Literal, Union
@@ -577,6 +578,42 @@ class Output(_Model):
 
 
 # --------------------------------------------------------------------------- top level
+Sha256Hex = Annotated[str, Field(pattern=r"^[0-9a-f]{64}$")]
+
+
+class VerifiedCase(_Model):
+    """One case of the verify run that verified a hardened design (``rolldesign harden``): the
+    worst input verify found against one controller at one grid point and speed."""
+
+    controller: Literal["proportional", "robust", "sliding"]
+    speed_mps: PosFloat
+    peak_ltr: NonNegFloat  # exact peak |LTR_d| of the worst input found (a lower bound of the worst case)
+    found_by: Annotated[str, Field(min_length=1, max_length=200)]
+    # The search: the starts refined or evaluated (verify.starts, `global` expanded to its runs),
+    # the global search's exact simulations, and the case seed (adversary.case_seed).
+    starts: tuple[Annotated[str, Field(min_length=1, max_length=40)], ...]
+    evaluations: Annotated[int, ExactInt, Field(ge=0)]
+    seed: Annotated[int, ExactInt, Field(ge=0, le=2**64 - 1)]
+
+
+class VerifiedPoint(_Model):
+    grid_index: Annotated[int, ExactInt, Field(ge=0)]
+    cases: Annotated[tuple[VerifiedCase, ...], Field(min_length=1)]
+
+
+class Verification(_Model):
+    """What verified this design: written by ``rolldesign harden`` when verify found no input above
+    ``limits.ltr_limit`` (docs/harden.md). It is a record about the design, not an input of it:
+    it does not enter the spec hash, and it applies only while that hash is ``spec_sha256`` (the
+    loader refuses a stale record: the spec was edited after it was verified)."""
+
+    spec_sha256: Sha256Hex
+    # SHA-256 of the design set's recorded inputs: "name samples_sha256" lines, sorted by name.
+    corpus_sha256: Sha256Hex
+    ltr_limit: PosFloat
+    points: Annotated[tuple[VerifiedPoint, ...], Field(min_length=1)]
+
+
 class Spec(_Model):
     schema_version: Annotated[Literal[1], ExactInt]
     name: Annotated[str, Field(min_length=1, max_length=48)]
@@ -591,3 +628,25 @@ class Spec(_Model):
     sliding_mode: SlidingMode = SlidingMode()
     verify: Verify = Verify()
     output: Output = Output()
+    verification: Verification | None = None  # written by `rolldesign harden`; not in the spec hash
+
+
+def canonical_spec_json(spec: Spec) -> str:
+    """The spec as canonical JSON: what identifies a design. The ``verification`` record is left
+    out: it is about the design (and written after it), not an input of it."""
+    return json.dumps(spec.model_dump(mode="json", by_alias=True, exclude={"verification"}), sort_keys=True,
+                      separators=(",", ":"), allow_nan=False)
+
+
+def spec_sha256(spec: Spec) -> str:
+    """SHA-256 of ``canonical_spec_json``: the spec hash the artifacts carry and verify seeds from."""
+    return hashlib.sha256(canonical_spec_json(spec).encode("utf-8")).hexdigest()
+
+
+def corpus_sha256(spec: Spec) -> str:
+    """SHA-256 of the design set's recorded inputs ("name samples_sha256" lines sorted by name;
+    of no lines when the design set records none)."""
+    names = spec.design.maneuvers if spec.design is not None else ()
+    lines = sorted(f"{n} {spec.maneuvers[n].samples_sha256}\n" for n in names
+                   if n in spec.maneuvers and isinstance(spec.maneuvers[n], Recorded))
+    return hashlib.sha256("".join(lines).encode("ascii")).hexdigest()
