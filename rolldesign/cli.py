@@ -18,26 +18,45 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
+from typer.core import TyperGroup
 
 from rolldesign import __version__
-from rolldesign.errors import RolldesignError, SpecError
+from rolldesign.errors import Problem, RolldesignError, SpecError
 
 CONTEXT = {"help_option_names": ["-h", "--help"]}
 
+# `rolldesign --help` lists the commands in the order of the workflow, then the rest.
+WORKFLOW = ("init", "validate", "synth", "check", "simulate", "verify", "harden", "report", "diff", "schema")
+
+
+class _WorkflowGroup(TyperGroup):
+    def list_commands(self, ctx) -> list[str]:
+        names = list(super().list_commands(ctx))
+        return [n for n in WORKFLOW if n in names] + [n for n in names if n not in WORKFLOW]
+
+
 app = typer.Typer(
     name="rolldesign",
+    cls=_WorkflowGroup,
     help=(
         "Control-design compiler for rollover prevention by differential braking.\n\n"
-        "A YAML vehicle spec goes in; a C header and a JSON gain table come out under generated/.\n\n"
-        "Examples:\n\n"
-        "  rolldesign synth                       # every specs/*.yaml -> generated/\n\n"
-        "  rolldesign check                       # CI: are the committed artifacts up to date?\n\n"
-        "  rolldesign validate specs/my_car.yaml\n\n"
-        "  rolldesign init specs/my_car.yaml      # a commented example spec to edit"
+        "A YAML vehicle spec goes in; a C header, a JSON gain table and an A2L file come out under generated/.\n\n"
+        "\b\nExamples, one per command in the order of the workflow (COMMAND -h: more):\n"
+        "  rolldesign init specs/my_car.yaml        # a commented spec to edit\n"
+        "  rolldesign validate specs/my_car.yaml    # every problem: file:line: key\n"
+        "  rolldesign synth specs/my_car.yaml       # design -> generated/my_car/\n"
+        "  rolldesign check                         # CI: artifacts up to date?\n"
+        "  rolldesign simulate specs/my_car.yaml -m elk   # closed loop -> build/\n"
+        "  rolldesign verify specs/my_car.yaml      # worst steering input (minutes)\n"
+        "  rolldesign harden specs/my_car.yaml      # design against verify's inputs\n"
+        "  rolldesign report specs/my_car.yaml      # one HTML page -> build/\n"
+        "  rolldesign diff specs/my_car.yaml specs/my_car_heavy.yaml   # per point\n"
+        "  rolldesign schema --out specs/rolldesign.schema.json  # editor support\n\n"
+        "Shell completion: rolldesign --install-completion (or --show-completion to see the script)."
     ),
     context_settings=CONTEXT,
     no_args_is_help=True,
-    add_completion=False,
+    add_completion=True,
     pretty_exceptions_enable=False,
     rich_markup_mode=None,
 )
@@ -140,15 +159,55 @@ def _locate(exc: RolldesignError, ls) -> None:
         for p in exc.problems)
 
 
+# From this many grid points on, a design takes minutes on a 2-core machine (4096 points: about
+# 2 min): its progress is shown (a bar on a terminal, heartbeat lines on stderr off one).
+_LARGE_GRID = 256
+
+
 def _design_located(ls):
-    """``design.design`` of a loaded spec, its errors located in the spec's file."""
+    """``design.design`` of a loaded spec, its errors located in the spec's file; a large grid's
+    progress on stderr."""
     from rolldesign.design.compose import design
+    from rolldesign.spec.grid import grid_points
 
     try:
-        return design(ls.spec, source_name=ls.source_name)
+        n = len(grid_points(ls.spec))
+        if n < _LARGE_GRID or _State.quiet or ls.spec.design is None:
+            return design(ls.spec, source_name=ls.source_name)
+        with _Progress(f"{ls.spec.name}: design", stderr=True) as prog:
+            if prog is not None:
+                return design(ls.spec, source_name=ls.source_name, progress=lambda _s, done, total: prog(done, total))
+            return design(ls.spec, source_name=ls.source_name, progress=_DesignHeartbeat(ls.spec, n))
     except RolldesignError as exc:
         _locate(exc, ls)
         raise
+
+
+class _DesignHeartbeat:
+    """A large design's progress off a terminal: what it will do up front (an estimate in work, not
+    in time), then a line on stderr per halving and per stage (``gains.tune_gains``'s progress)."""
+
+    def __init__(self, spec, n_points: int):
+        import math
+        import time
+
+        d = spec.design
+        self.clock = time.monotonic
+        self.t0 = self.clock()
+        self.name = spec.name
+        self.last: tuple[str, int] | None = None
+        scen = len(d.maneuvers) * len(d.steering_fractions) * len(d.speeds_mps)
+        steps = math.ceil(d.duration_s / d.time_step_s)
+        typer.echo(f"design: {spec.name}: {n_points} grid points x {scen} design scenario(s) x {steps} steps per "
+                   "simulation; all points bisect together (one batched simulation per halving), then the "
+                   "certified L1 bound of each point", err=True)
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        if (stage, done) == self.last:
+            return
+        self.last = (stage, done)
+        typer.echo(f"design: {self.name}: {stage} {done}/{total} ({_duration_text(self.clock() - self.t0)} elapsed)",
+                   err=True)
 
 
 def _verify_located(d, ls):
@@ -207,11 +266,26 @@ def _row_point(r, s) -> str:
     return _point_text(r.cg_height_m, r.roll_stiffness_nm_per_rad, r.roll_damping_nms_per_rad, s.varying_axes)
 
 
+_MAX_TABLE_ROWS = 48  # a larger grid's synth table shows one row per CG height
+
+
 def _gain_table(s) -> list[str]:
     """The lines of a ``summary.SynthSummary``'s gain table and verdict (fits _WIDTH columns)."""
     if not s.rows:
         return [f"{s.spec_name}: no `design` section, so no proportional gains to tabulate"]
     rows = s.rows
+    condensed = ""
+    if len(rows) > _MAX_TABLE_ROWS:
+        # A large grid: per CG height, its tightest point (infeasible first, then the least margin);
+        # the JSON holds every point.
+        by_h: dict[float, object] = {}
+        for r in rows:
+            b = by_h.get(r.cg_height_m)
+            if b is None or (not r.feasible, -r.margin) > (not b.feasible, -b.margin):
+                by_h[r.cg_height_m] = r
+        rows = [by_h[h] for h in sorted(by_h)]
+        condensed = (f" ({len(s.rows)} grid points: per CG height the point with the least margin; "
+                     "the JSON has every point)")
 
     def aligned(values) -> list[str]:  # one number of decimals per column: 0.50, 0.55, ...
         places = max((len(f"{v:g}".partition(".")[2]) for v in values), default=0)
@@ -229,8 +303,11 @@ def _gain_table(s) -> list[str]:
     if s.criterion == "certified":
         cols.append(("certified", [f"{r.certified_peak_ltr:.4f}" for r in rows], ">"))
     cols += [("margin", [f"{r.margin:.4f}" for r in rows], ">"),
-             ("margin %", [f"{r.margin_pct:.2f}" for r in rows], ">")]
-    flags = ["INFEASIBLE" if not r.feasible else "at limit" if r.at_limit else "" for r in rows]
+             ("margin %", [f"{r.margin_pct:.2f}" for r in rows], ">"),
+             ("peak brake kN", ["-" if r.peak_brake_force_n != r.peak_brake_force_n else
+                                f"{r.peak_brake_force_n / 1000:.2f}" for r in rows], ">")]
+    flags = [", ".join(f for f in ("INFEASIBLE" if not r.feasible else "at limit" if r.at_limit else "",
+                                   "brake > F_max" if r.over_brake_capacity else "") if f) for r in rows]
     if any(flags):
         cols.append(("note", flags, "<"))
     m = [h for h, _, _ in cols].index("maneuver")
@@ -253,7 +330,8 @@ def _gain_table(s) -> list[str]:
     units = "".join(u for a, u in (("k", ", k in N m/rad"), ("c", ", c in N m s/rad")) if a in s.varying_axes)
     out = _wrap(f"{s.spec_name}: K in N per m/s^2 ({sign}){units}; the design set's binding scenario "
                 "(maneuver x steering fraction, entry speed), its peak |LTR|, the margin to "
-                f"limits.ltr_limit = {s.ltr_limit:g}")
+                f"limits.ltr_limit = {s.ltr_limit:g}, its peak brake force |u| (the tyres give F_max = "
+                f"mu m g / 2 = {s.brake_capacity_n / 1000:.2f} kN){condensed}")
     out += [line([h for h, _, _ in cols]), line(["-" * w for w in widths])]
     out += [line([vals[i] for _, vals, _ in cols]) for i in range(len(rows))]
     n = len(rows)
@@ -275,6 +353,9 @@ def _gain_table(s) -> list[str]:
 
 def _summary_warnings(s, source: str) -> list[str]:
     """The ``warning: SOURCE: ...`` messages of a ``summary.SynthSummary``, each wrapped to _WIDTH."""
+    import math
+    import textwrap
+
     from rolldesign.analysis.summary import ZERO_MARGIN
 
     msgs = []
@@ -287,8 +368,28 @@ def _summary_warnings(s, source: str) -> list[str]:
                   f"limits.ltr_limit x (1 - design.ltr_margin) = {s.ltr_limit * (1 - s.ltr_margin):g}")
         msgs.append(f"{len(bad)} of {n} grid point(s) emitted infeasible under design.on_infeasible: emit ({pts}): "
                     f"no gain up to design.bisection.gain_max = {s.gain_max:g} keeps the design set within {target} "
-                    "there; the artifacts carry that gain with feasible: false (the JSON's gains.warnings "
-                    "name the remedies)")
+                    "there; the artifacts carry that gain with feasible: false (the remedies, ranked: below, "
+                    "and in the JSON's gains.warnings)")
+    if s.over_brake_capacity:
+        over = s.over_brake_capacity
+        top = max(over, key=lambda r: r.peak_brake_force_n)
+        pts = (", ".join(f"{_row_point(r, s)} {r.peak_brake_force_n / 1000:.2f} kN" for r in over[:4])
+               + (", ..." if len(over) > 4 else ""))
+        cap = s.brake_capacity_n
+        if s.max_brake_force_n is None:
+            fix = (f"set controller.max_brake_force_n (e.g. {math.floor(cap):d}) to design with the limit (the gains "
+                   "now assume an unlimited actuator)")
+        else:
+            fix = (f"controller.max_brake_force_n = {s.max_brake_force_n:g} N is above F_max: lower it (e.g. to "
+                   f"{math.floor(cap):d}) to design with the tyres' limit")
+        ratio = top.peak_brake_force_n / cap
+        above = f"{ratio:.1f} x" if ratio >= 2 else f"{100 * (ratio - 1):.1f} % above"
+        msgs.append(f"the design set needs more differential brake force than the tyres can give at {len(over)} of "
+                    f"{n} grid point(s) ({pts}; the binding scenario's peak |u| at the gain): up to "
+                    f"{top.peak_brake_force_n:.0f} N at {_row_point(top, s)}, {above} F_max = mu m g / 2 = "
+                    f"{s.tyre_road_friction:g} x {s.mass_kg:g} x {s.gravity_mps2:g} / 2 = {cap:.0f} N "
+                    f"(vehicle.tyre_road_friction = {s.tyre_road_friction:g}); {fix}, or raise "
+                    "vehicle.tyre_road_friction if the road grips more")
     if s.unused_maneuvers:
         many = len(s.unused_maneuvers) > 1
         names = ", ".join(f"'{m}'" for m in s.unused_maneuvers)
@@ -304,7 +405,19 @@ def _summary_warnings(s, source: str) -> list[str]:
                     f"{ZERO_MARGIN:.1%}, smallest {t.margin:.4f} at {_row_point(t, s)}): `rolldesign verify "
                     f"{shlex.quote(source)}` will likely find a steering input that breaks it; design.ltr_margin "
                     "(e.g. 0.01) designs with headroom")
-    return [line for msg in msgs for line in _wrap(f"warning: {source}: {msg}")]
+    lines = [line for msg in msgs for line in _wrap(f"warning: {source}: {msg}")]
+    # Each infeasible point's message and its ranked remedies, under its own `warning: FILE:`.
+    shown = [r for r in s.infeasible if r.diagnosis]
+    for r in shown[:4]:
+        lines += _wrap(f"warning: {source}: {r.diagnosis[0]}")
+        for item in r.diagnosis[1:]:
+            indent = " " * (len(item) - len(item.lstrip()))
+            lines += textwrap.wrap(item, _WIDTH, subsequent_indent=indent + "   ", break_long_words=False,
+                                   break_on_hyphens=False)
+    if len(shown) > 4:
+        lines.append(f"warning: {source}: ... and {len(shown) - 4} more infeasible grid point(s): their remedies are "
+                     "in the JSON's gains.warnings")
+    return lines
 
 
 @app.command(context_settings=CONTEXT)
@@ -792,6 +905,16 @@ def simulate(
         written = write_artifacts(files, out)
         _info(sim_mod.describe_case(sim, d.spec))
         _info(sim_mod.text_table(sim_mod.SUMMARY_COLUMNS, sim_mod.summary_rows(sim)))
+        cap, over = sim_mod.over_brake_capacity(sim, d.spec)
+        if over:  # one warning (wrapped as synth's): the runs that brake harder than the tyres can
+            runs = ", ".join(f"{label} {peak:.0f} N" for label, peak in over)
+            mu = d.spec.vehicle.tyre_road_friction
+            for line in _wrap(f"warning: {ls.source_name}: the simulated brake force exceeds what the tyres can give: "
+                              f"peak |u| {runs} against F_max = mu m g / 2 = {cap:.0f} N "
+                              f"(vehicle.tyre_road_friction = {mu:g}); set controller.max_brake_force_n (e.g. "
+                              f"{math.floor(cap):d}) to simulate and design with the limit, or raise "
+                              "vehicle.tyre_road_friction if the road grips more"):
+                typer.echo(line, err=True)
         if mc is not None:
             _info(sim_mod.monte_carlo_text(mc, sim.grid_h))
             if not sensors.noisy:
@@ -910,6 +1033,168 @@ def verify(
             n = sum(c.breaks_limit for c in result.cases if c.controller in CONTROLLED)
             typer.echo(f"verify: {n} controlled case(s) exceed limits.ltr_limit = {result.ltr_limit:g}", err=True)
             raise typer.Exit(1)
+
+    _run(body)
+
+
+_MAX_ARTIFACT_BYTES = 256 << 20  # a 4096-model bank's JSON is some 10 MB
+
+
+def _read_json(path: Path) -> object:
+    """The parsed JSON of ``path``; SpecError (file, line) if it cannot be read or is not JSON."""
+    import json
+    import stat
+
+    source = str(path)
+    try:
+        mode = os.stat(path).st_mode
+        if stat.S_ISDIR(mode):
+            raise SpecError([Problem("is a directory, not a JSON artifact", file=source)])
+        if not stat.S_ISREG(mode):
+            raise SpecError([Problem("is not a regular file (a FIFO, socket or device); name a .json file",
+                                     file=source)])
+        with open(path, "rb") as f:
+            data = f.read(_MAX_ARTIFACT_BYTES + 1)
+    except FileNotFoundError:
+        raise SpecError([Problem("no such file", file=source)]) from None
+    except PermissionError:
+        raise SpecError([Problem("cannot read the file: permission denied", file=source)]) from None
+    except OSError as e:
+        raise SpecError([Problem(f"cannot read the file: {e.strerror or e}", file=source)]) from None
+    if len(data) > _MAX_ARTIFACT_BYTES:
+        raise SpecError([Problem(f"larger than {_MAX_ARTIFACT_BYTES >> 20} MiB: not a rolldesign artifact",
+                                 file=source)])
+    try:
+        return json.loads(data.decode("utf-8-sig"))
+    except UnicodeDecodeError as e:
+        line = data[: e.start].count(b"\n") + 1
+        raise SpecError([Problem(f"not UTF-8 text (invalid byte 0x{data[e.start]:02x}): not a JSON artifact",
+                                 file=source, line=line)]) from None
+    except json.JSONDecodeError as e:
+        raise SpecError([Problem(f"not valid JSON ({e.msg}, column {e.colno}): give a spec (.yaml) or the "
+                                 "N/N.json that `rolldesign synth` writes", file=source, line=e.lineno)]) from None
+
+
+@app.command(context_settings=CONTEXT)
+def diff(
+    a: Path = typer.Argument(..., readable=False, metavar="A", help="A spec (.yaml) or a JSON artifact (N/N.json)."),
+    b: Path = typer.Argument(..., readable=False, metavar="B", help="A spec (.yaml) or a JSON artifact (N/N.json)."),
+) -> None:
+    """Compare two designs per grid point: the gain K, the design set's peak |LTR| and the margin
+    to limits.ltr_limit of A and of B, the change and the change in % of A. Points are matched by
+    (h, k, c); a point of one grid only is listed as such.
+
+    A file ending in .json is read as the JSON artifact `synth` wrote (generated/N/N.json): no
+    design runs. Any other file is a spec, and is designed first, as `synth` would (it can take
+    a while: seconds to minutes per spec). Compare a committed design with a change by giving
+    its JSON and the changed spec. Exit 0 (also when they differ), 2 on bad input, 3 if a spec
+    has no trustworthy design.
+
+    Examples:
+
+      rolldesign diff specs/my_car.yaml specs/my_car_heavy.yaml
+
+      rolldesign diff generated/my_car/my_car.json specs/my_car.yaml
+    """
+
+    def body():
+        from rolldesign.analysis.diff import diff_lines, diff_sides, side_from_design, side_from_json
+
+        from rolldesign.spec.loader import load_spec
+
+        # Every input problem of both files first, before any design runs. One by one: A and B
+        # may be the same spec, or two specs of the same name.
+        problems, read = [], {}
+        for p in dict.fromkeys((a, b)):
+            try:
+                read[p] = (side_from_json(_read_json(p), source=str(p)) if p.suffix.lower() == ".json"
+                           else load_spec(p))
+            except SpecError as exc:
+                problems.extend(exc.problems)
+        if problems:
+            raise SpecError(problems)
+        designed = {p: side_from_design(_design_located(v), source=v.source_name)
+                    for p, v in read.items() if not hasattr(v, "points")}
+        sides = [designed.get(p, read[p]) for p in (a, b)]
+        for line in diff_lines(diff_sides(*sides)):
+            _info(line)
+
+    _run(body)
+
+
+def _spec_json_schema() -> dict:
+    """The JSON Schema (draft 2020-12) of a spec file: pydantic's schema of ``spec.schema.Spec`` with
+    the YAML keys (aliases), without the keys the loader fills in (a recorded maneuver's samples),
+    without the titles pydantic makes from field names; the ``verification`` record kept (a
+    hardened spec carries it) and described. The loader stays the authority: what a schema cannot
+    say (k > m g h, exact ranges, integers written as 2.0) it checks."""
+    from rolldesign.spec.schema import LOADER_FILLED, SCHEMA_VERSION, Spec
+
+    schema = Spec.model_json_schema(by_alias=True, mode="validation")
+
+    def clean(node):
+        if isinstance(node, dict):
+            props = node.get("properties")
+            if isinstance(props, dict):
+                filled = [k for k, v in props.items() if isinstance(v, dict) and v.get(LOADER_FILLED)]
+                for k in filled:
+                    del props[k]
+                if "required" in node:
+                    node["required"] = [k for k in node["required"] if k not in filled]
+                for v in props.values():
+                    if isinstance(v, dict):
+                        v.pop("title", None)
+            for v in node.values():
+                clean(v)
+        elif isinstance(node, list):
+            for v in node:
+                clean(v)
+
+    clean(schema)
+    schema["properties"]["verification"]["description"] = (
+        "Written by `rolldesign harden`: the record of the verify that verified this design. Not an input "
+        "of the design; do not write it by hand (docs/spec.md#verification).")
+    schema.update({
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": f"rolldesign spec (schema_version {SCHEMA_VERSION})",
+        "description": ("A rolldesign vehicle spec (docs/spec.md). Generated by `rolldesign schema`; "
+                        "`rolldesign validate` checks what a JSON Schema cannot (k > m g h, exact ranges)."),
+    })
+    return schema
+
+
+@app.command(context_settings=CONTEXT)
+def schema(
+    out: Optional[Path] = typer.Option(None, "--out", "-o", readable=False,
+                                       help="Write the schema to this file instead of printing it."),
+) -> None:
+    """Print the JSON Schema of a spec file (sorted keys, the same text every run), for editors:
+    completion and checking of keys, types, ranges and defaults as you type. The specs that
+    `rolldesign init` writes name it in their first line
+    (`# yaml-language-server: $schema=rolldesign.schema.json`, read by the YAML language server
+    of VS Code, Neovim, ...): write it beside your specs once.
+
+    Examples:
+
+      rolldesign schema --out specs/rolldesign.schema.json
+
+      rolldesign schema > rolldesign.schema.json
+    """
+
+    def body():
+        import json
+
+        text = json.dumps(_spec_json_schema(), indent=2, sort_keys=True, ensure_ascii=True) + "\n"
+        if out is None:
+            typer.echo(text, nl=False)
+            return
+        from rolldesign.artifacts import write_artifacts
+
+        if out.is_dir():
+            raise SpecError([Problem("is a directory; give the schema file's path, e.g. "
+                                     f"{out / 'rolldesign.schema.json'}", file=str(out))])
+        write_artifacts({out.name: text}, out.parent if str(out.parent) else Path("."))
+        _info(f"wrote {out}")
 
     _run(body)
 

@@ -8,6 +8,7 @@ Exit codes (documented in docs/errors.md):
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 # Messages quote the value they complain about, but never at length: a 5000-digit integer or a
@@ -91,11 +92,15 @@ class SpecError(RolldesignError):
 class DesignError(RolldesignError):
     """The spec is valid but a design stage cannot produce a trustworthy result. Exit code 3.
 
-    The message must name the stage and the grid point (``h=0.85 k=36000 c=5000``).
+    The message must name the stage and the grid point (``h=0.85 k=36000 c=5000``). Several
+    messages (one per failing grid point) make one Problem each, so that each is printed with
+    its own ``error: FILE:`` prefix; a message of several lines keeps them (continuation lines
+    indented by its author).
     """
 
     exit_code = 3
 
-    def __init__(self, stage: str, message: str, *, file: str | None = None):
+    def __init__(self, stage: str, message: str | Sequence[str], *, file: str | None = None):
         self.stage = stage
-        super().__init__((Problem(f"[{stage}] {message}", file=file),))
+        messages = (message,) if isinstance(message, str) else tuple(message)
+        super().__init__(tuple(Problem(f"[{stage}] {m}", file=file) for m in messages))

@@ -9,7 +9,14 @@
  * clang; a Cortex-M4 has VFMA, and GCC contracts by default in GNU modes), no -ffast-math, and
  * FLT_EVAL_METHOD 0 (SSE on x86-64, any single-precision FPU; not x87).
  *
- * No libm: |x| and sat() are comparisons. No recursion, no heap, no static mutable data.
+ * No libm: |x|, sat() and the brake limit are comparisons. No recursion, no heap, no static
+ * mutable data.
+ *
+ * Safety (docs/firmware.md, "Faults"): rd_step gates every sample against the plausible range
+ * before it touches the state, refuses a state rd_init did not stamp, writes a safe output (brake
+ * force 0) on every error, renormalises the accumulated costs against their minimum (no decision
+ * changes: estimator.py's module docstring has the proof) and clips the command to the brake
+ * limit as the design's simulation saturates it (rolldesign/sim/kernel.py).
  */
 #if defined(__clang__)
 #pragma STDC FP_CONTRACT OFF
@@ -27,6 +34,59 @@ static rd_real_t rd_abs(rd_real_t v) { return v < RD_ZERO ? -v : v; }
 /* NaN fails the first comparison; +-inf gives inf - inf = NaN. (Relies on IEEE semantics:
  * -ffast-math would fold it to 1.) */
 static int rd_finite(rd_real_t v) { return (v - v) == (v - v); }
+
+/* x > 0 and finite (NaN fails the first comparison). */
+static int rd_positive_finite(rd_real_t v) { return v > RD_ZERO && rd_finite(v); }
+
+/* The stamp rd_init writes: the magic mixed with the config pointer's low 32 bits, so that a
+ * state whose cfg member was overwritten does not pass for initialised. (No dereference: it is
+ * checked before cfg is trusted.) */
+static uint32_t rd_stamp_(const rd_config *cfg) { return RD_STATE_MAGIC ^ (uint32_t)(uintptr_t)cfg; }
+
+/* rd_init ran on st (for the config st points at). */
+static int rd_stamped_(const rd_state *st) { return st->cfg != NULL && st->stamp == rd_stamp_(st->cfg); }
+
+/* Stamped, and the selection is a model of the config: what rd_step needs before it indexes. */
+static int rd_state_ok_(const rd_state *st)
+{
+    return rd_stamped_(st) && st->cfg->n_models >= 1u && st->cfg->n_models <= (unsigned int)RD_MAX_MODELS &&
+           st->selected < st->cfg->n_models;
+}
+
+/* The output of every error path: no braking, law off. With a usable state (st not NULL), the
+ * model in force and its CG height and feasibility; without one, model 0, CG height 0 and
+ * gain_feasible 0 ("not protected"). */
+static void rd_safe_output_(rd_output *out, const rd_state *st)
+{
+    unsigned int sel = 0u;
+    rd_real_t h = RD_ZERO;
+    unsigned char feasible = 0u;
+    if (st != NULL) {
+        sel = st->selected;
+        h = st->cfg->cg_height_m[sel];
+        feasible = st->cfg->gain_feasible != NULL ? st->cfg->gain_feasible[sel] : 1u;
+    }
+    out->selected = sel;
+    out->cg_height_m = h;
+    out->brake_force_n = RD_ZERO;
+    out->active = 0u;
+    out->switched = 0u;
+    out->gain_feasible = feasible;
+    out->ltr_estimate = RD_ZERO;
+}
+
+/* The actuator limit as the design's simulation applies it (kernel.py: u > umax -> umax,
+ * u < -umax -> -umax); also bounds an infinite product (umax is finite). */
+static inline rd_real_t rd_clip_(rd_real_t u, rd_real_t limit)
+{
+    return u > limit ? limit : (u < -limit ? -limit : u);
+}
+
+/* u = clip(GAIN_SIGN * gain[model] * a_y) (the header's law); sign * gain is exact. */
+static inline rd_real_t rd_command_(const rd_config *cfg, unsigned int model, rd_real_t a_y_mps2)
+{
+    return rd_clip_((cfg->gain_sign * cfg->gain[model]) * a_y_mps2, cfg->max_brake_force_n);
+}
 
 rd_status rd_init(rd_state *st, const rd_config *cfg)
 {
@@ -46,7 +106,9 @@ rd_status rd_init(rd_state *st, const rd_config *cfg)
         !(cfg->decay >= RD_ZERO && cfg->decay <= RD_ONE) || !(cfg->tie_tolerance >= RD_ZERO) ||
         !(cfg->hysteresis >= RD_ZERO) || !rd_finite(cfg->sample_time_s) ||
         !rd_finite(cfg->alpha) || !rd_finite(cfg->beta) || !rd_finite(cfg->tie_tolerance) ||
-        !rd_finite(cfg->hysteresis)) {
+        !rd_finite(cfg->hysteresis) || !rd_positive_finite(cfg->plausible_max_abs_ay_mps2) ||
+        !rd_positive_finite(cfg->plausible_max_abs_roll_rad) ||
+        !rd_positive_finite(cfg->max_brake_force_n)) {
         return RD_ERR_CONFIG;
     }
     if (cfg->gain != NULL &&
@@ -68,15 +130,18 @@ rd_status rd_init(rd_state *st, const rd_config *cfg)
         }
     }
     st->cfg = cfg;
-    rd_reset(st);
-    return RD_OK;
+    st->stamp = rd_stamp_(cfg);
+    return rd_reset(st);
 }
 
-void rd_reset(rd_state *st)
+rd_status rd_reset(rd_state *st)
 {
     unsigned int i;
-    if (st == NULL || st->cfg == NULL) {
-        return;
+    if (st == NULL) {
+        return RD_ERR_NULL;
+    }
+    if (!rd_stamped_(st)) {
+        return RD_ERR_STATE;
     }
     for (i = 0u; i < (unsigned int)RD_MAX_MODELS; ++i) {
         st->x[i][0] = RD_ZERO;
@@ -84,10 +149,13 @@ void rd_reset(rd_state *st)
         st->cost_i[i] = RD_ZERO;
         st->cost_j[i] = RD_ZERO;
     }
+    st->cost_min = RD_ZERO;
     st->selected = st->cfg->initial_model;
     st->held = 0u;
     st->on_held = 0u;
+    st->rejected = 0u;
     st->law_on = 0u;
+    return RD_OK;
 }
 
 /* (6) LTR = -2 (c phi_dot + k phi) / (m g T); -2 * () is exact. Inlined into rd_step (its hot
@@ -117,8 +185,7 @@ rd_real_t rd_proportional_command(const rd_config *cfg, unsigned int model, rd_r
     unsigned char on = 0u;
     if (cfg != NULL && cfg->gain != NULL && model < cfg->n_models &&
         rd_abs(a_y_mps2) > cfg->activation_threshold_mps2) {
-        /* u = GAIN_SIGN * gain[sel] * a_y (the header's law); sign * gain is exact. */
-        u = (cfg->gain_sign * cfg->gain[model]) * a_y_mps2;
+        u = rd_command_(cfg, model, a_y_mps2);
         on = 1u;
     }
     if (active != NULL) {
@@ -129,19 +196,14 @@ rd_real_t rd_proportional_command(const rd_config *cfg, unsigned int model, rd_r
 
 /* estimator.switch_decision: candidate = lowest index with J <= min J + tie tolerance; switch
  * only if it differs, the current model was held >= MIN_DWELL samples, and J_cand < J_cur -
- * hysteresis. Costs that compare false (NaN) keep the current model (Python would raise). */
-static unsigned int rd_switch(const rd_config *cfg, const rd_real_t *j, unsigned int current,
-                              uint32_t held)
+ * hysteresis. Costs that compare false (NaN) keep the current model (Python would raise).
+ * jmin = min J (computed by the caller's cost loop). */
+static unsigned int rd_switch(const rd_config *cfg, const rd_real_t *j, rd_real_t jmin,
+                              unsigned int current, uint32_t held)
 {
     unsigned int i;
     unsigned int cand = cfg->n_models;
-    rd_real_t jmin = j[0];
     rd_real_t thr;
-    for (i = 1u; i < cfg->n_models; ++i) {
-        if (j[i] < jmin) {
-            jmin = j[i];
-        }
-    }
     thr = jmin + cfg->tie_tolerance;
     for (i = 0u; i < cfg->n_models; ++i) {
         if (j[i] <= thr) {
@@ -167,27 +229,37 @@ rd_status rd_step(rd_state *st, rd_real_t a_y_mps2, rd_real_t phi_rad, rd_output
     unsigned int i;
     unsigned int next;
     rd_real_t decay, ts, alpha, beta;
+    rd_real_t shift, imin = RD_ZERO, jmin = RD_ZERO;
     unsigned char on = 0u;
     rd_real_t phi_dot_prior[RD_MAX_MODELS]; /* x_i[1] before the advance (roll_ltr's estimate) */
 
-    if (st == NULL || st->cfg == NULL || out == NULL) {
+    if (out == NULL) {
         return RD_ERR_NULL;
     }
+    if (st == NULL) {
+        rd_safe_output_(out, NULL);
+        return RD_ERR_NULL;
+    }
+    if (!rd_state_ok_(st)) {
+        rd_safe_output_(out, NULL);
+        return RD_ERR_STATE;
+    }
     cfg = st->cfg;
-    if (!rd_finite(a_y_mps2) || !rd_finite(phi_rad)) {
-        out->selected = st->selected;
-        out->cg_height_m = cfg->cg_height_m[st->selected];
-        out->brake_force_n = RD_ZERO;
-        out->active = 0u;
-        out->switched = 0u;
-        out->gain_feasible = cfg->gain_feasible != NULL ? cfg->gain_feasible[st->selected] : 1u;
-        out->ltr_estimate = RD_ZERO;
-        return RD_ERR_INPUT;
+    /* The plausibility gate, before anything is computed: |v| <= bound is false for NaN too, and
+     * for +-inf. A rejected sample is counted and changes nothing else. */
+    if (!(rd_abs(a_y_mps2) <= cfg->plausible_max_abs_ay_mps2) ||
+        !(rd_abs(phi_rad) <= cfg->plausible_max_abs_roll_rad)) {
+        if (st->rejected != UINT32_MAX) {
+            ++st->rejected;
+        }
+        rd_safe_output_(out, st);
+        return rd_finite(a_y_mps2) && rd_finite(phi_rad) ? RD_ERR_IMPLAUSIBLE : RD_ERR_INPUT;
     }
     decay = cfg->decay;
     ts = cfg->sample_time_s;
     alpha = cfg->alpha;
     beta = cfg->beta;
+    shift = st->cost_min; /* min_j I_j after the previous accepted sample */
     for (i = 0u; i < cfg->n_models; ++i) {
         const rd_real_t *a = cfg->ad[i];
         const rd_real_t *b = cfg->bd[i];
@@ -197,16 +269,26 @@ rd_status rd_step(rd_state *st, rd_real_t a_y_mps2, rd_real_t phi_rad, rd_output
         /* (8) e = phi_measured - phi_model, the model predicted from samples < n. */
         rd_real_t e = phi_rad - x0;
         rd_real_t ep = cfg->error_power == 1u ? rd_abs(e) : e * e;
-        /* (9) I = decay I + Ts |e|^p;  J = alpha |e|^p + beta I. */
-        rd_real_t ci = decay * st->cost_i[i] + ts * ep;
+        /* (9) I = decay (I - shift) + Ts |e|^p;  J = alpha |e|^p + beta I. Subtracting the
+         * previous minimum from every I is a common shift: no decision of (10) changes, and the
+         * costs stay near 0, where the increments are resolved, for a drive of any length. */
+        rd_real_t ci = decay * (st->cost_i[i] - shift) + ts * ep;
+        rd_real_t cj = alpha * ep + beta * ci;
         st->cost_i[i] = ci;
-        st->cost_j[i] = alpha * ep + beta * ci;
+        st->cost_j[i] = cj;
+        if (i == 0u || ci < imin) {
+            imin = ci;
+        }
+        if (i == 0u || cj < jmin) {
+            jmin = cj;
+        }
         /* (7) x <- Ad x + Bd a_y (the decision below does not read x). */
         st->x[i][0] = a[0] * x0 + a[1] * x1 + b[0] * a_y_mps2;
         st->x[i][1] = a[2] * x0 + a[3] * x1 + b[1] * a_y_mps2;
     }
+    st->cost_min = imin;
     /* (10) */
-    next = rd_switch(cfg, st->cost_j, st->selected, st->held);
+    next = rd_switch(cfg, st->cost_j, jmin, st->selected, st->held);
     out->switched = next != st->selected ? 1u : 0u;
     if (next != st->selected) {
         st->held = 0u;
@@ -236,10 +318,15 @@ rd_status rd_step(rd_state *st, rd_real_t a_y_mps2, rd_real_t phi_rad, rd_output
         }
         out->ltr_estimate = ltr;
         on = st->law_on;
-        /* u = GAIN_SIGN * gain[sel] * a_y while on; sign * gain is exact. */
-        out->brake_force_n = on != 0u ? (cfg->gain_sign * cfg->gain[next]) * a_y_mps2 : RD_ZERO;
+        /* u = clip(GAIN_SIGN * gain[sel] * a_y) while on. */
+        out->brake_force_n = on != 0u ? rd_command_(cfg, next, a_y_mps2) : RD_ZERO;
+    } else if (cfg->gain != NULL && rd_abs(a_y_mps2) > cfg->activation_threshold_mps2) {
+        /* The threshold law (13), as rd_proportional_command (written out: no call on the hot
+         * path; next < n_models). */
+        on = 1u;
+        out->brake_force_n = rd_command_(cfg, next, a_y_mps2);
     } else {
-        out->brake_force_n = rd_proportional_command(cfg, next, a_y_mps2, &on);
+        out->brake_force_n = RD_ZERO;
     }
     out->active = on;
     out->gain_feasible = cfg->gain_feasible != NULL ? cfg->gain_feasible[next] : 1u;

@@ -29,6 +29,15 @@
  *
  * RD_CONFIG also refuses, at compile time, a header whose schema version, scalar type or bank
  * size (> RD_MAX_MODELS) does not fit this runtime (a negative array size: the compiler stops).
+ * A caller built with another RD_MAX_MODELS or RD_REAL_IS_DOUBLE than the runtime does not link:
+ * rd_init is a macro for rd_init_<float|double>_m<RD_MAX_MODELS> (see RD_MAX_MODELS below).
+ *
+ * Safety (docs/firmware.md): rd_step rejects a sample outside the header's plausible range
+ * (RD_ERR_IMPLAUSIBLE) or not finite (RD_ERR_INPUT), leaving the state as it was and counting it
+ * in rd_state.rejected; it refuses a state rd_init did not stamp (RD_ERR_STATE); on every error
+ * it writes a safe output (brake force 0). The command is clipped to +-PREFIX_MAX_BRAKE_FORCE_N.
+ * The accumulated costs are renormalised against their minimum at every sample, which changes no
+ * decision and keeps them bounded and resolving for a drive of any length.
  */
 #ifndef ROLLDESIGN_RUNTIME_H
 #define ROLLDESIGN_RUNTIME_H
@@ -42,7 +51,10 @@ extern "C" {
 
 /* The header schema this runtime reads (rolldesign.spec.SCHEMA_VERSION). */
 #define RD_SCHEMA_VERSION 1
-#define RD_RUNTIME_VERSION "0.1.0"
+#define RD_RUNTIME_VERSION "0.2.0"
+
+#define RD_CAT_(a, b) a##b
+#define RD_CAT(a, b) RD_CAT_(a, b)
 
 /* Scalar type: must match the generated header's PREFIX_SCALAR_IS_DOUBLE. */
 #ifndef RD_REAL_IS_DOUBLE
@@ -50,15 +62,28 @@ extern "C" {
 #endif
 #if RD_REAL_IS_DOUBLE
 typedef double rd_real_t;
+#define RD_INIT_SYMBOL_(n) RD_CAT(rd_init_double_m, n)
 #else
 typedef float rd_real_t;
+#define RD_INIT_SYMBOL_(n) RD_CAT(rd_init_float_m, n)
 #endif
 
-/* Capacity of rd_state (bank models). Override with -DRD_MAX_MODELS=n for every translation
- * unit of the image (the state layout depends on it). RAM: 16 bytes per model (float). */
+/* Capacity of rd_state (bank models). Override with -DRD_MAX_MODELS=n (a decimal integer
+ * literal, no suffix) for every translation unit of the image: the state layout depends on it.
+ * RAM: 16 bytes per model plus 32 (float, 32-bit target).
+ *
+ * A unit built with another capacity or scalar type than the runtime must not link: rd_init is
+ * the macro below, so a caller built with RD_MAX_MODELS=8 calls rd_init_float_m8, which a runtime
+ * built with 32 does not define (undefined reference at link time). rd_init is the function
+ * that writes the whole state and that every user calls (rd_step refuses a state it did not
+ * stamp), so the unit that owns the state meets the check. Zero cost: no data, no code. */
 #ifndef RD_MAX_MODELS
 #define RD_MAX_MODELS 32
 #endif
+#if RD_MAX_MODELS < 1
+#error "RD_MAX_MODELS must be at least 1"
+#endif
+#define rd_init RD_INIT_SYMBOL_(RD_MAX_MODELS)
 
 typedef enum rd_status {
     RD_OK = 0,
@@ -66,8 +91,12 @@ typedef enum rd_status {
     RD_ERR_SCHEMA = 2,          /* config.schema_version != RD_SCHEMA_VERSION */
     RD_ERR_CAPACITY = 3,        /* n_models == 0 or > RD_MAX_MODELS */
     RD_ERR_CONFIG = 4,          /* a constant out of its range (see rd_init) */
-    RD_ERR_INPUT = 5,           /* a non-finite input (NaN or inf): nothing was updated */
-    RD_ERR_INDEX = 6            /* a model index out of range */
+    RD_ERR_INPUT = 5,           /* a non-finite input (NaN or inf): rejected, counted, u = 0 */
+    RD_ERR_INDEX = 6,           /* a model index out of range */
+    RD_ERR_IMPLAUSIBLE = 7,     /* a finite input outside the plausible range: rejected, counted,
+                                 * u = 0 */
+    RD_ERR_STATE = 8            /* the state was not stamped by rd_init (never initialised, or
+                                 * overwritten): nothing was updated, u = 0 */
 } rd_status;
 
 /* Activation laws (PREFIX_ACTIVATION_LAW). */
@@ -110,20 +139,37 @@ typedef struct rd_config {
     rd_real_t ltr_off_level;
     unsigned int min_on_samples;
     rd_real_t ltr_mgt_n;                /* m g T, N m (roll_ltr) */
+    /* The plausibility gate: rd_step rejects a sample with |a_y| > max_abs_ay_mps2 or |phi| >
+     * max_abs_roll_rad (or not finite). PREFIX_PLAUSIBLE_MAX_ABS_AY_MPS2, _MAX_ABS_ROLL_RAD. */
+    rd_real_t plausible_max_abs_ay_mps2;
+    rd_real_t plausible_max_abs_roll_rad;
+    /* |u| <= max_brake_force_n (PREFIX_MAX_BRAKE_FORCE_N; the largest finite rd_real_t when the
+     * design assumed no limit, which still turns an infinite product into a finite command). */
+    rd_real_t max_brake_force_n;
 } rd_config;
 
 /* The estimator state, owned by the caller (static, stack or a struct of its own). All members
  * are readable (diagnostics); write them only through rd_init / rd_reset / rd_step. */
 typedef struct rd_state {
     const rd_config *cfg;
+    uint32_t stamp;                     /* written by rd_init: RD_STATE_MAGIC mixed with cfg */
     rd_real_t x[RD_MAX_MODELS][2];      /* model states [phi (rad), phi_dot (rad/s)] */
-    rd_real_t cost_i[RD_MAX_MODELS];    /* I_i, the accumulated error of (9) */
-    rd_real_t cost_j[RD_MAX_MODELS];    /* J_i of the last sample */
+    rd_real_t cost_i[RD_MAX_MODELS];    /* I_i, the accumulated error of (9), renormalised: each
+                                         * sample subtracts the previous minimum first */
+    rd_real_t cost_j[RD_MAX_MODELS];    /* J_i of the last accepted sample */
+    rd_real_t cost_min;                 /* min_i cost_i: the next sample's shift */
     unsigned int selected;              /* the model in force */
-    uint32_t held;                      /* samples since the last switch (saturates at 2^32-1) */
+    uint32_t held;                      /* accepted samples since the last switch (saturates) */
     uint32_t on_held;                   /* roll_ltr: samples the law has been on (saturates) */
+    uint32_t rejected;                  /* samples rd_step rejected (RD_ERR_INPUT or
+                                         * RD_ERR_IMPLAUSIBLE) since rd_init / rd_reset; saturates
+                                         * at 2^32-1 */
     unsigned char law_on;               /* roll_ltr: the law is on */
 } rd_state;
+
+/* The stamp's constant ("RDS1"); rd_init stores it mixed with the config pointer, so that a
+ * state that was never initialised, or whose cfg was overwritten, is refused (RD_ERR_STATE). */
+#define RD_STATE_MAGIC 0x52445331u
 
 /* The result of one sample. */
 typedef struct rd_output {
@@ -139,22 +185,31 @@ typedef struct rd_output {
 
 /* Validate cfg (schema version, 1 <= n_models <= RD_MAX_MODELS, initial_model < n_models,
  * error_power 1 or 2, Ts > 0, alpha, beta, tie_tolerance, hysteresis >= 0, 0 <= decay <= 1,
- * tables non-NULL; with gains: gain_sign +-1, threshold >= 0, a known activation law; roll_ltr:
- * roll tables non-NULL, 0 <= off level <= on level, m g T > 0, all finite) and reset the state.
- * On an error the state is left untouched. */
+ * plausible bounds and max_brake_force_n > 0, tables non-NULL; with gains: gain_sign +-1,
+ * threshold >= 0, a known activation law; roll_ltr: roll tables non-NULL, 0 <= off level <= on
+ * level, m g T > 0; all finite), stamp the state for cfg and reset it. On an error the state is
+ * left untouched. (A macro for rd_init_float_m32 etc.: see RD_MAX_MODELS.) */
 rd_status rd_init(rd_state *st, const rd_config *cfg);
 
 /* Back to straight driving: zero model states and costs, select cfg->initial_model, roll_ltr
- * law off. */
-void rd_reset(rd_state *st);
+ * law off, rejected-sample counter 0. RD_ERR_NULL / RD_ERR_STATE (nothing written) for a NULL
+ * or unstamped state. */
+rd_status rd_reset(rd_state *st);
 
 /* One sample (call every cfg->sample_time_s): a_y measured lateral acceleration (m/s^2, > 0 in
  * a left turn), phi measured roll angle (rad, > 0 outward in a left turn). Order, as
- * estimator.run_bank: errors against the models' predictions, costs (9), switching (10), then
- * every model advances with a_y; then the activation law (roll_ltr: from phi and the selected
- * model's roll-rate estimate) and the proportional command with the selected gain.
- * A non-finite input returns RD_ERR_INPUT, leaves the state untouched and outputs u = 0 with
- * the model in force. */
+ * estimator.run_bank: the plausibility gate, errors against the models' predictions, costs (9)
+ * with the previous sample's minimum subtracted (a renormalisation: no decision changes),
+ * switching (10), then every model advances with a_y; then
+ * the activation law (roll_ltr: from phi and the selected model's roll-rate estimate) and the
+ * proportional command with the selected gain, clipped to +-max_brake_force_n.
+ * Errors (every one writes a safe output when out is not NULL: brake force 0, law off,
+ * ltr_estimate 0, switched 0):
+ *   RD_ERR_INPUT (a non-finite input) and RD_ERR_IMPLAUSIBLE (|a_y| or |phi| above its plausible
+ *   bound): the sample is rejected, counted in st->rejected, and nothing else of the state
+ *   changes; out holds the model in force, its CG height and gain_feasible.
+ *   RD_ERR_NULL (st or out NULL) and RD_ERR_STATE (st not stamped by rd_init, or its selection
+ *   out of range): nothing is written to st; out->selected 0, cg_height_m 0, gain_feasible 0. */
 rd_status rd_step(rd_state *st, rd_real_t a_y_mps2, rd_real_t phi_rad, rd_output *out);
 
 /* The roll_ltr estimate (6) alone: (-2 * (roll_damping[model] * phi_dot + roll_stiffness[model] *
@@ -163,7 +218,7 @@ rd_real_t rd_ltr_estimate(const rd_config *cfg, unsigned int model, rd_real_t ph
                           rd_real_t phi_dot_radps);
 
 /* The threshold law alone (accel_threshold): u = gain_sign * gain[model] * a_y if |a_y| >
- * threshold, else 0.
+ * threshold, else 0, clipped to +-max_brake_force_n.
  * Returns 0 for a config without gains or a model out of range; *active (may be NULL) is set
  * to 1 when the law is active. */
 rd_real_t rd_proportional_command(const rd_config *cfg, unsigned int model, rd_real_t a_y_mps2,
@@ -217,8 +272,6 @@ rd_status rd_sliding_command(const rd_sliding_config *sc, unsigned int model, rd
                              const rd_real_t x[4], rd_real_t *brake_force_n);
 
 /* ---- Binding a generated header ---------------------------------------------------------- */
-#define RD_CAT_(a, b) a##b
-#define RD_CAT(a, b) RD_CAT_(a, b)
 /* 0u, or a compile error (negative array size) when cond is false. */
 #define RD_REQUIRE_(cond) (0u * (unsigned int)sizeof(char[(cond) ? 1 : -1]))
 #define RD_HEADER_FITS_(P)                                                                   \
@@ -233,6 +286,10 @@ rd_status rd_sliding_command(const rd_sliding_config *sc, unsigned int model, rd
         (unsigned int)(P##_MMST_ERROR_POWER), (unsigned int)(P##_MMST_MIN_DWELL_SAMPLES),    \
         (unsigned int)(P##_INITIAL_MODEL)
 
+/* The plausibility gate and the brake limit (every header defines the three). */
+#define RD_CONFIG_SAFETY_(P)                                                                 \
+    P##_PLAUSIBLE_MAX_ABS_AY_MPS2, P##_PLAUSIBLE_MAX_ABS_ROLL_RAD, P##_MAX_BRAKE_FORCE_N
+
 /* An initializer for rd_config from a header with PREFIX_HAS_GAINS 1. The arguments may
  * themselves be macros (#define CAR mmst_table2): the wrappers expand them before pasting. */
 #define RD_CONFIG(p, P) RD_CONFIG_(p, P)
@@ -241,7 +298,8 @@ rd_status rd_sliding_command(const rd_sliding_config *sc, unsigned int model, rd
         RD_CONFIG_BANK_(p, P), p##_gain, p##_gain_feasible, (rd_real_t)(P##_GAIN_SIGN),      \
             P##_ACTIVATION_THRESHOLD_MPS2, (unsigned int)(P##_ACTIVATION_LAW),               \
             p##_bank_roll_stiffness, p##_bank_roll_damping, P##_LTR_ON_LEVEL,                \
-            P##_LTR_OFF_LEVEL, (unsigned int)(P##_MIN_ON_SAMPLES), P##_LTR_MGT_N             \
+            P##_LTR_OFF_LEVEL, (unsigned int)(P##_MIN_ON_SAMPLES), P##_LTR_MGT_N,            \
+            RD_CONFIG_SAFETY_(P)                                                             \
     }
 
 /* The same for a header without gains (PREFIX_HAS_GAINS 0): estimator only, u = 0. */
@@ -250,7 +308,7 @@ rd_status rd_sliding_command(const rd_sliding_config *sc, unsigned int model, rd
     {                                                                                        \
         RD_CONFIG_BANK_(p, P), NULL, NULL, (rd_real_t)1, (rd_real_t)0,                       \
             RD_ACTIVATION_ACCEL_THRESHOLD, NULL, NULL, (rd_real_t)0, (rd_real_t)0, 0u,       \
-            (rd_real_t)0                                                                     \
+            (rd_real_t)0, RD_CONFIG_SAFETY_(P)                                               \
     }
 
 /* Initializers for rd_sliding_config from a header with PREFIX_HAS_SLIDING_MODE 1 (the

@@ -3,6 +3,7 @@ and the golden-file check on the committed generated/ folder."""
 
 from __future__ import annotations
 
+import re
 import shutil
 
 import pytest
@@ -135,3 +136,117 @@ def test_global_flags_anywhere():
 
     assert hoist_global_flags(["synth", "-q", "a.yaml"]) == ["-q", "synth", "a.yaml"]
     assert hoist_global_flags(["validate", "--debug", "x", "--", "-q"]) == ["--debug", "validate", "x", "--", "-q"]
+
+
+# --------------------------------------------------------------------------- issue 14, item 8
+def test_help_lists_the_commands_in_workflow_order_with_an_example_each():
+    r = run("--help")
+    assert r.exit_code == 0
+    commands = r.output.split("Commands:")[1].split()
+    listed = [w for w in commands if w in {c.name or c.callback.__name__ for c in app.registered_commands}]
+    workflow = ["init", "validate", "synth", "check", "simulate", "verify", "harden", "report", "diff", "schema"]
+    assert listed[: len(workflow)] == workflow
+    examples = r.output.split("Options:")[0]
+    for name in workflow:
+        assert f"  rolldesign {name}" in examples, name  # one example line per command
+        sub = run(name, "-h")
+        assert sub.exit_code == 0 and "Example" in sub.output, name
+
+
+def test_shell_completion_is_enabled():
+    r = runner.invoke(app, ["--show-completion", "bash"], prog_name="rolldesign")
+    assert r.exit_code == 0
+    assert "_ROLLDESIGN_COMPLETE=complete_bash" in r.output and "complete -o default -F _rolldesign_completion" in r.output
+    assert "--install-completion" in run("--help").output
+    # What the shell runs on <TAB>: the completion environment-variable protocol.
+    env = {"_ROLLDESIGN_COMPLETE": "complete_bash", "COMP_WORDS": "rolldesign sy", "COMP_CWORD": "1"}
+    r = runner.invoke(app, [], env=env, prog_name="rolldesign")
+    assert r.exit_code == 0 and r.output.split() == ["synth"]
+    env = {"_ROLLDESIGN_COMPLETE": "complete_bash", "COMP_WORDS": "rolldesign check --r", "COMP_CWORD": "2"}
+    r = runner.invoke(app, [], env=env, prog_name="rolldesign")
+    assert r.output.split() == ["--rtol"]
+
+
+# A commented-out block of the init template: a line `<indent># key: ...` and the lines after it
+# that continue it one level deeper (`<indent>#   ...`). Explanations never start with `key:`.
+_BLOCK_START = re.compile(r"^(\s*)# ([a-z_][a-z0-9_]*):(\s|$)")
+
+
+def _commented_blocks(lines: list[str]) -> list[tuple[int, int, str]]:
+    """(first line, end line, key) of every outermost commented-out block."""
+    blocks, i = [], 0
+    while i < len(lines):
+        m = _BLOCK_START.match(lines[i])
+        if not m:
+            i += 1
+            continue
+        j = i + 1
+        while j < len(lines) and lines[j].startswith(m.group(1) + "#  "):
+            j += 1
+        blocks.append((i, j, m.group(2)))
+        i = j
+    return blocks
+
+
+def _uncommented(lines: list[str], block: tuple[int, int, str]) -> str:
+    i, j, _ = block
+    indent = _BLOCK_START.match(lines[i]).group(1)
+    return "".join(lines[:i] + [indent + line[len(indent) + 2:] for line in lines[i:j]] + lines[j:])
+
+
+def test_init_template_loads_with_each_commented_block_uncommented():
+    from rolldesign.spec.loader import init_spec_text, load_spec_text
+
+    text = init_spec_text()
+    lines = text.splitlines(keepends=True)
+    base = load_spec_text(text, "init.yaml").spec
+    blocks = _commented_blocks(lines)
+    keys = [k for _, _, k in blocks]
+    for needed in ("activation", "plausible", "bisection", "on_infeasible", "ltr_margin", "settle_tolerance",
+                   "sliding_mode", "verify", "sine", "fishhook", "rise_time_s"):
+        assert needed in keys, needed
+    for block in blocks:
+        spec = load_spec_text(_uncommented(lines, block), "init.yaml").spec  # raises if it does not load
+        if block[2] not in ("sine", "double_lane_change", "fishhook", "sine_with_dwell", "j_turn", "activation",
+                            "sliding_mode"):
+            assert spec == base, block  # the values shown are the defaults
+    # The LMI design is one line away.
+    (one_line,) = [b for b in blocks if b[2] == "sliding_mode" and b[1] == b[0] + 1]
+    assert load_spec_text(_uncommented(lines, one_line), "init.yaml").spec.sliding_mode.enabled
+
+
+def test_init_template_shows_every_spec_key():
+    import typing
+
+    from pydantic import BaseModel
+
+    from rolldesign.spec import schema as spec_mod
+    from rolldesign.spec.loader import init_spec_text
+
+    def models_in(annotation):
+        if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+            yield annotation
+            return
+        for arg in typing.get_args(annotation):
+            yield from models_in(arg)
+
+    keys, seen = set(), set()
+
+    def walk(model):
+        if model in seen:
+            return
+        seen.add(model)
+        for name, field in model.model_fields.items():
+            if model is spec_mod.Spec and name == "verification":
+                continue  # written by `rolldesign harden`, not by hand
+            if (field.json_schema_extra or {}).get(spec_mod.LOADER_FILLED):
+                continue  # filled in by the loader, never written
+            keys.add(field.alias or name)
+            for sub in models_in(field.annotation):
+                walk(sub)
+
+    walk(spec_mod.Spec)
+    text = init_spec_text()
+    missing = sorted(k for k in keys if not re.search(rf"(?<![\w-]){re.escape(k)}:", text))
+    assert not missing, f"keys the init template does not show: {missing}"
+    assert all(len(line) <= 100 for line in text.splitlines())

@@ -125,3 +125,47 @@ def test_missing_designs_and_bad_choices_are_spec_errors(mmst):
         ControllerChoice("lqr")
     with pytest.raises(SpecError, match=">= 0"):
         Sensors(noise_std_ay_mps2=-1.0)
+
+
+def test_a_rejected_sample_commands_zero_and_leaves_the_estimator(mmst, monkeypatch):
+    """The firmware's plausibility gate in the loop: a sensor sample out of estimator.plausible
+    (or not finite) is skipped by the bank (run_bank on what the sensors gave selects the same)
+    and the law commands 0 for it, as rd_step does."""
+    from rolldesign.design.estimator import SampleStatus
+
+    spikes = {700: (3.2e3, None), 900: (None, 1e4), 1100: (float("nan"), None), 1300: (None, -0.61)}
+    real = SampledController._measure
+    calls = {"n": 0}
+
+    def measure(self, a_y, phi):
+        a, p = real(self, a_y, phi)
+        k = calls["n"]
+        calls["n"] += 1
+        sa, sp = spikes.get(k, (None, None))
+        return (a if sa is None else sa), (p if sp is None else sp)
+
+    monkeypatch.setattr(SampledController, "_measure", measure)
+    run = _elk_run(mmst, ControllerChoice("adaptive"), Sensors(noise_std_ay_mps2=0.05, noise_std_phi_rad=2e-4, seed=5))
+    trace = run_bank(mmst.bank, run.ay_measured, run.phi_measured)
+    np.testing.assert_array_equal(trace.selected, run.selected)
+    bad = np.flatnonzero(trace.status != SampleStatus.OK)
+    np.testing.assert_array_equal(bad, sorted(spikes))
+    assert np.all(run.result.u[bad] == 0.0)
+    gains = np.array([e.gain for e in mmst.gains.entries])
+    thr = mmst.spec.controller.activation_threshold_mps2
+    ok = trace.status == SampleStatus.OK
+    want = np.where(ok & (np.abs(run.ay_measured) > thr), gains[run.selected] * run.ay_measured, 0.0)
+    np.testing.assert_array_equal(run.result.u, want)
+
+
+def test_the_law_is_clipped_to_the_brake_limit_as_firmware_clips_it(mmst):
+    import dataclasses
+
+    spec = mmst.spec.model_copy(update={"controller": mmst.spec.controller.model_copy(
+        update={"max_brake_force_n": 3000.0})})
+    d = dataclasses.replace(mmst, spec=spec)
+    ctrl = SampledController(ControllerChoice("adaptive"), d, Sensors(), steps_per_sample=1)
+    k = max(e.gain for e in mmst.gains.entries)
+    assert ctrl(0.0, np.zeros(4), 30.0, 9.0) == (3000.0 if k * 9.0 > 3000.0 else k * 9.0)
+    assert ctrl(0.001, np.zeros(4), 30.0, -9.0) in (-3000.0, -k * 9.0)
+    assert abs(ctrl(0.002, np.zeros(4), 30.0, 3.0)) == 0.0  # below the threshold

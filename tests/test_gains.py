@@ -146,10 +146,18 @@ def test_infeasible_elk_floor():
         run(spec)
     msg = str(err.value)
     assert "[gains]" in msg and "h=0.85 k=36000 c=5000" in msg and "h=0.5 " not in msg
-    for text in ("'elk' x1 at 34.4 m/s", "best peak reached is 0.9", "raise design.bisection.gain_max",
-                 "lower controller.activation_threshold_mps2", "drop 'elk' from design.maneuvers",
-                 "limits.max_speed_mps"):
+    for text in ("'elk' x1 at 34.4 m/s", "best peak reached is 0.9", "raise design.bisection.gain_max to 20000",
+                 "lower controller.activation_threshold_mps2 to 2", "limits.max_speed_mps"):
         assert text in msg
+    # Ranked by the data (issue 14): the floor is the threshold's, so lowering it comes first and
+    # holds, while a 4 x larger bracket does not help; the only maneuver cannot be dropped.
+    (e,) = [r for r in err.value.problems]
+    lines = e.message.splitlines()
+    first = next(line for line in lines if line.lstrip().startswith("1."))
+    assert "activation_threshold_mps2" in first and "holds from K = " in first
+    assert "raise design.bisection.gain_max to 20000" in next(line for line in lines if "gain_max to" in line)
+    assert "(does not help)" in next(line for line in lines if "gain_max to" in line)
+    assert "drop 'elk'" not in msg
 
 
 def test_tiny_gain_max_names_every_point_and_emit_marks_them():

@@ -50,6 +50,13 @@ def test_harden_with_threshold_codesign_converges_and_writes_a_spec_synth_design
     r = run("harden", spec, "--rounds", "8", "--threshold-step", "1.0")
     assert r.exit_code == 0, r.output
     assert "harden: round 1:" in r.output
+    # The threshold trade-off (section 4): the threshold it started from, no gain held there;
+    # the co-designed one shipped, with its gain and braking cost.
+    assert "harden: the threshold trade-off" in r.output
+    rows = [ln.split() for ln in r.output.splitlines() if ln.strip().startswith(("4 ", "3 ")) and "0.85" in ln]
+    assert [row[0] for row in rows] == ["4", "3"]
+    assert " ".join(rows[0][6:]) == "no gain up to gain_max holds the corpus" and rows[1][6:] == ["shipped"]
+    assert float(rows[1][2]) > float(rows[0][2]) and float(rows[1][4]) == 0.0  # (|a_y| of the drive < 3 m/s^2)
     out = tmp_path / "small_hardened.yaml"
     ls = load_spec(out)  # what was written loads (the corpus files validate)
     corpus = list(tmp_path.glob("small_hardened.corpus-*"))
@@ -72,6 +79,10 @@ def test_harden_with_threshold_codesign_converges_and_writes_a_spec_synth_design
 
     rec = ls.spec.verification
     assert rec is not None and rec.spec_sha256 == spec_sha256(ls.spec) == js["spec"]["sha256"]
+    from rolldesign.design.compose import design, design_fingerprint
+
+    d = design(ls.spec, source_name=ls.source_name)
+    assert rec.design_fingerprint == design_fingerprint(d.spec, d.gains) == entry["verification"]["design_fingerprint"]
     assert rec.corpus_sha256 == corpus_sha256(ls.spec)
     ver = entry["verification"]
     assert ver["holds"] and ver["peak_ltr"] <= 1.0 and ver["corpus_sha256"] == rec.corpus_sha256
@@ -90,8 +101,17 @@ def test_harden_with_threshold_codesign_converges_and_writes_a_spec_synth_design
     bad = tmp_path / "edited.yaml"
     bad.write_text(edited)
     r = run("synth", bad, "--out", tmp_path / "gen3")
-    assert r.exit_code == 2 and "verification.spec_sha256" in r.output and "harden" in r.output
-    assert not (tmp_path / "gen3").exists()
+    assert r.exit_code == 2 and "verification.design_fingerprint" in r.output and "harden" in r.output
+    assert "edited.yaml:" in r.output and not (tmp_path / "gen3").exists()
+    # ... while a key verify's loop does not depend on leaves it valid (the estimator's weights).
+    kept = tmp_path / "kept.yaml"
+    kept.write_text(out.read_text().replace("alpha: 0.2", "alpha: 0.25"))
+    assert kept.read_text() != out.read_text()
+    r = run("synth", kept, "--out", tmp_path / "gen4")
+    assert r.exit_code == 0, r.output
+    js4 = json.loads((tmp_path / "gen4" / "small_hardened" / "small_hardened.json").read_text())
+    assert js4["gains"]["entries"][0]["verification"] == entry["verification"]
+    assert js4["spec"]["sha256"] != js["spec"]["sha256"]
     # Hardening the hardened spec under its own name keeps the corpus the spec still names.
     r = run("harden", out, "--rounds", "2", "--name", "small_hardened")
     assert r.exit_code == 0, r.output

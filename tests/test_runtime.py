@@ -11,6 +11,10 @@ Tolerances (stated once, used below):
   ``float32(GAIN_SIGN*gain) * float32(a_y)``, and within ``2**-23 * |u|`` of the float64 law
   with the design's unrounded gain on the same (float32-read) a_y: one rounding of the gain to
   float32 (<= 2**-24 relative) plus one rounding of the product (<= 2**-24).
+- The plausibility gate's status of every sample: identical (the open-loop elk traces at the
+  steering limit roll the uncontrolled linear model past 0.6 rad, the default bound, near their
+  end: those samples are rejected in C and in Python alike). The gate, the renormalisation and
+  the brake limit have their own tests in tests/test_runtime_safety.py.
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ import scipy.linalg
 import scipy.signal
 
 from rolldesign.emit.cformat import c_float
-from rolldesign.design.estimator import BankRunner, run_bank
+from rolldesign.design.estimator import run_bank
 from rolldesign.model.vehicle import RollParams, single_track, yaw_moment_input
 
 from .test_runtime_support import (
@@ -198,19 +202,26 @@ def test_c_runtime_equals_python_estimator_float32(variant, trace, variant_libs)
     ay, phi = _trace(trace)
     c = lib.run(ay, phi)
     ref = run_bank(des.bank, ay, phi, dtype=np.float32)
-    # The selected sequence exactly, and the internals bit for bit.
+    # The selected sequence exactly, the gate's verdicts, and the internals bit for bit.
     np.testing.assert_array_equal(c["selected"], ref.selected)
+    np.testing.assert_array_equal(c["status"], ref.status)
+    assert c["rejected"] == np.count_nonzero(ref.status)
     np.testing.assert_array_equal(c["phi_model"], ref.phi_model.astype(np.float64))
     np.testing.assert_array_equal(c["cost_i"], ref.cost_i.astype(np.float64))
     np.testing.assert_array_equal(c["cost_j"], ref.cost_j.astype(np.float64))
     # Brake force: bitwise against the float32 law, 2^-23 relative against float64.
-    u32 = proportional_reference(des, ref.selected, ay, np.float32)
-    u64 = proportional_reference(des, ref.selected, ay, np.float64)
+    u32 = proportional_reference(des, ref.selected, ay, np.float32, ref.status)
+    u64 = proportional_reference(des, ref.selected, ay, np.float64, ref.status)
     np.testing.assert_array_equal(c["u"], u32.astype(np.float64))
     np.testing.assert_array_equal(c["active"], (u64 != 0).astype(np.int32))
     assert np.all(np.abs(c["u"] - u64) <= U_RTOL * np.abs(u64))
     # The trace exercises both sides of the activation threshold (switching: the next test).
     assert c["active"].any() and not c["active"].all()
+    # The renormalised costs: none below 0, and the smallest at most the increment Ts |e|^p of a
+    # model (the previous minimum's, whose shifted cost was 0).
+    e = np.abs(np.asarray(phi, np.float32).astype(np.float64)[:, None] - c["phi_model"])
+    inc = des.bank.sample_time_s * (e if des.bank.error_norm_power == 1 else e * e)
+    assert np.all(c["cost_i"] >= 0.0) and np.all(c["cost_i"].min(axis=1) <= 1.001 * inc.max(axis=1))
 
 
 def test_switching_rules_are_exercised_by_the_variants(variant_libs):
@@ -242,47 +253,56 @@ def test_double_build_equals_python_estimator_float64(tmp_path):
         c = lib.run(ay, phi)
         ref = run_bank(des.bank, ay, phi, dtype=np.float64)
         np.testing.assert_array_equal(c["selected"], ref.selected)
+        np.testing.assert_array_equal(c["status"], ref.status)
         np.testing.assert_array_equal(c["cost_j"], ref.cost_j)
         np.testing.assert_array_equal(c["phi_model"], ref.phi_model)
         a = np.asarray(ay, dtype=np.float64)
         thr = des.gains.activation_threshold_mps2
-        u = np.where(np.abs(a) > thr, gain_table(des)[ref.selected] * a, 0.0)
+        u = np.where((np.abs(a) > thr) & (ref.status == 0), gain_table(des)[ref.selected] * a, 0.0)
         np.testing.assert_array_equal(c["u"], u)
 
 
 def test_host_example_program_reads_a_trace_and_matches_python(gen, tmp_path):
-    """The example's host driver (runtime/examples/host_main.c) on an elk trace: the printed
-    selection and brake force are the Python estimator's and the float32 law's."""
+    """The example's host driver (runtime/examples/host_main.c) on an elk trace with a few bad
+    sensor samples (the issue's spikes, NaN, inf): the printed selection and brake force are
+    the Python estimator's and the float32 law's, rollover_tick returns 0 on each bad sample and
+    counts it."""
     exe = _compile_host(require_tool("gcc"), tmp_path / "example",
                         [EXAMPLES / "host_main.c", EXAMPLES / "rollover_controller.c", RUNTIME_C],
                         [RUNTIME, EXAMPLES, gen / "mmst_table2"])
-    ay, phi = _trace("h0.62_noise")
+    ay, phi = (np.array(v) for v in _trace("h0.62_noise"))
+    bad = {1200: (3.2e3, None), 1800: (None, 1e4), 2100: (float("nan"), None), 2500: (None, float("-inf"))}
+    for k, (a, f) in bad.items():
+        ay[k] = ay[k] if a is None else a
+        phi[k] = phi[k] if f is None else f
     text = "".join(f"{float(a)!r} {float(p)!r}\n" for a, p in zip(ay, phi))
     out = subprocess.run([exe], input=text, capture_output=True, text=True, check=True).stdout.split()
-    got = np.array(out, dtype=np.float64).reshape(-1, 3).astype(np.float32)  # %.9g: exact for float
+    got = np.array(out, dtype=np.float64).reshape(-1, 4)
     des = bundled_design("mmst_table2")
     ref = run_bank(des.bank, ay, phi, dtype=np.float32)
+    assert all(ref.status[k] != 0 for k in bad)
     np.testing.assert_array_equal(got[:, 0].astype(int), ref.selected)
-    np.testing.assert_array_equal(got[:, 1], np.array([m.point.params.h for m in des.bank.models],
-                                                      dtype=np.float32)[ref.selected])
-    np.testing.assert_array_equal(got[:, 2], proportional_reference(des, ref.selected, ay, np.float32))
+    np.testing.assert_array_equal(got[:, 1].astype(np.float32), np.array([m.point.params.h for m in des.bank.models],
+                                                                         dtype=np.float32)[ref.selected])
+    np.testing.assert_array_equal(got[:, 2].astype(np.float32),  # %.9g: exact for float
+                                  proportional_reference(des, ref.selected, ay, np.float32, ref.status))
+    np.testing.assert_array_equal(got[:, 3], np.cumsum(ref.status != 0))
 
 
 # --------------------------------------------------------------------------- closed loop
 class PythonController:
-    """The Python closed loop's controller: estimator.BankRunner (the reference bank, one sample
-    at a time) and the proportional law, in ``dtype``."""
+    """The Python closed loop's controller: ``controllers.FirmwareController`` (rd_step in numpy:
+    the gate, the bank one sample at a time, the proportional law, the brake limit) in
+    ``dtype``."""
 
     def __init__(self, des, dtype):
-        self.runner = BankRunner(des.bank, dtype=dtype)
-        self.dt = dtype
-        self.gain = gain_table(des, dtype)
-        self.thr = np.float32(des.gains.activation_threshold_mps2).astype(dtype)  # the header's literal
+        from rolldesign.sim.controllers import FirmwareController
+
+        self.fw = FirmwareController(des, dtype=dtype)
 
     def step(self, ay: float, phi: float) -> tuple[int, float]:
-        sel = self.runner.step(ay, phi)
-        a = self.dt(ay)  # float32: the rounding of the firmware's read
-        return sel, float(self.gain[sel] * a if abs(a) > self.thr else 0.0)
+        o = self.fw.step(ay, phi)  # float32: the rounding of the firmware's read
+        return o.selected, float(o.brake_force_n)
 
 
 def _closed_loop(des, true: RollParams, speed: float, controller_step):
@@ -349,15 +369,16 @@ def test_two_vehicles_in_one_image(gen, tmp_path):
     car = bundled_design("mmst_table2")
     r1 = run_bank(car.bank, ay1, phi1, dtype=np.float32)
     r2 = run_bank(bus.bank, ay2, phi2, dtype=np.float32)
+    assert not r1.status.any() and r2.status.any()  # the soft car's trace rolls past 0.6 rad: rejected
     for cc, cxx in (("gcc", False), ("g++", True)):
         exe = _compile_host(require_tool(cc), tmp_path / f"two_{cc}", [EXAMPLES / "two_vehicles.c", RUNTIME_C], inc,
                             cxx=cxx)
         out = subprocess.run([exe], input=text, capture_output=True, text=True, check=True).stdout.split()
         got = np.array(out, dtype=np.float64).reshape(-1, 4).astype(np.float32)  # %.9g: exact for float
         np.testing.assert_array_equal(got[:, 0].astype(int), r1.selected)
-        np.testing.assert_array_equal(got[:, 1], proportional_reference(car, r1.selected, ay1, np.float32))
+        np.testing.assert_array_equal(got[:, 1], proportional_reference(car, r1.selected, ay1, np.float32, r1.status))
         np.testing.assert_array_equal(got[:, 2].astype(int), r2.selected)
-        np.testing.assert_array_equal(got[:, 3], proportional_reference(bus, r2.selected, ay2, np.float32))
+        np.testing.assert_array_equal(got[:, 3], proportional_reference(bus, r2.selected, ay2, np.float32, r2.status))
     # The runtime object is linked once: its symbols appear once in the image.
     nm = subprocess.run(["nm", tmp_path / "two_gcc"], capture_output=True, text=True)
     if nm.returncode == 0:
@@ -723,7 +744,8 @@ ROLL_SHIM = r"""
 
 static const rd_config cfg = RD_CONFIG({name}, {P});
 
-/* A whole record: selection, brake force, active and the LTR estimate of every sample. */
+/* A whole record: selection, brake force, active and the LTR estimate of every sample (a
+ * sample the gate rejects gives the safe output: u 0, law off, ltr 0). */
 int roll_run(size_t n, const double *ay, const double *phi, int *sel, double *u, int *active,
              double *ltr)
 {{
@@ -734,7 +756,7 @@ int roll_run(size_t n, const double *ay, const double *phi, int *sel, double *u,
     for (k = 0; k < n; ++k) {{
         rd_output o;
         s = (int)rd_step(&st, (rd_real_t)ay[k], (rd_real_t)phi[k], &o);
-        if (s != 0) return s;
+        if (s != RD_OK && s != RD_ERR_IMPLAUSIBLE) return s;
         sel[k] = (int)o.selected;
         u[k] = (double)o.brake_force_n;
         active[k] = (int)o.active;
@@ -813,24 +835,16 @@ def _roll_c_run(lib, ay, phi):
 
 
 def _roll_python(des, ay, phi, dtype):
-    """The float32 (or float64) Python emulation: BankRunner + controllers.RollLtrActivation, with
-    the selected model's roll rate before this sample's advance, and the header's gain."""
-    from rolldesign.sim.controllers import RollLtrActivation, ltr_weight_n
+    """The float32 (or float64) Python emulation: controllers.FirmwareController (BankRunner +
+    controllers.RollLtrActivation, with the selected model's roll rate before this sample's
+    advance, and the header's gain) on the firmware's float32 reads."""
+    from rolldesign.sim.controllers import FirmwareController
 
-    act = des.spec.controller.activation
-    pts = [m.point.params for m in des.bank.models]
-    law = RollLtrActivation(k=[p.k for p in pts], c=[p.c for p in pts], mgt=ltr_weight_n(des.vehicle),
-                            on_level=act.on_level, off_level=act.off_level,
-                            min_on=act.min_on_samples(des.bank.sample_time_s), dtype=dtype)
-    runner = BankRunner(des.bank, dtype=dtype)
-    gain = gain_table(des, dtype)
+    fw = FirmwareController(des, dtype=dtype)
     rec = {"selected": [], "u": [], "active": [], "ltr": []}
     for a, p in zip(ay, phi):
-        a32, p32 = dtype(np.float32(a)), dtype(np.float32(p))  # the firmware's reads
-        pd = runner.x[:, 1].copy()
-        sel = runner.step(a32, p32)
-        on, ltr = law.step(sel, p32, pd[sel])
-        for k, v in zip(rec, (sel, gain[sel] * a32 if on else dtype(0.0), int(on), ltr)):
+        o = fw.step(dtype(np.float32(a)), dtype(np.float32(p)))  # the firmware's reads
+        for k, v in zip(rec, (o.selected, o.brake_force_n, int(o.active), o.ltr_estimate)):
             rec[k].append(v)
     return {k: np.array(v) for k, v in rec.items()}
 

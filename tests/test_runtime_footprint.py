@@ -1,5 +1,5 @@
 """benchmarks/bench_runtime.py (the footprint and cost report of docs/firmware.md) runs, and its
-numbers have the structure the docs state: no static data in the runtime, 33 bytes of flash per
+numbers have the structure the docs state: no static data in the runtime, 41 bytes of flash per
 bank model, a 16-byte-per-model state, a cost linear in the bank size. No timing assertions."""
 
 from __future__ import annotations
@@ -31,9 +31,10 @@ def test_bench_runtime_measures_footprint_and_cost(bench):
     # + gain 4 + feasible 1 bytes per model.
     assert flash[64] - flash[8] == 41 * 56
     assert all(b == 0 for (_, _, _, b) in sizes.values())  # tables are const: flash only
-    # rd_state: x (8) + I (4) + J (4) per model, plus cfg pointer, selected, held, and the
-    # activation law's on flag and on-sample counter (32-bit target).
-    assert res["state"] == {cap: 16 * cap + 20 for cap in (8, 32, 64)}
+    # rd_state: x (8) + I (4) + J (4) per model, plus cfg pointer, selected, held, the activation
+    # law's on flag and on-sample counter, and (issue 13) the init stamp, the rejected-sample
+    # counter and the costs' minimum, the next sample's shift (32-bit target).
+    assert res["state"] == {cap: 16 * cap + 32 for cap in (8, 32, 64)}
     ir = [res["cg"][n] for n in bench.BANK_SIZES]
     assert ir == sorted(ir) and 10 < res["ir_per_model"] < 200
     c = res["cycles"]

@@ -170,7 +170,8 @@ int shim_init(void) {{ return (int)rd_init(&st, &cfg); }}
 int shim_n_models(void) {{ return (int)cfg.n_models; }}
 int shim_sizeof_state(void) {{ return (int)sizeof(rd_state); }}
 
-/* One sample; the doubles are rounded to rd_real_t exactly as np.asarray(dtype=float32). */
+/* One sample; the doubles are rounded to rd_real_t exactly as np.asarray(dtype=float32).
+ * Returns the rd_status (the output is written on every status: the safe one on an error). */
 int shim_step(double ay, double phi, int *sel, double *u, int *active)
 {{
     rd_output o;
@@ -181,9 +182,10 @@ int shim_step(double ay, double phi, int *sel, double *u, int *active)
     return s;
 }}
 
-/* A whole record, with the per-model internals for a bitwise comparison with run_bank. */
+/* A whole record, with the per-model internals for a bitwise comparison with run_bank and the
+ * rd_status of every sample. Returns rd_init's status; *rejected receives the state's count. */
 int shim_run(size_t n, const double *ay, const double *phi, int *sel, double *u, int *active,
-             double *phi_model, double *cost_j, double *cost_i)
+             double *phi_model, double *cost_j, double *cost_i, int *status, unsigned int *rejected)
 {{
     size_t k;
     unsigned int i, m = cfg.n_models;
@@ -192,8 +194,7 @@ int shim_run(size_t n, const double *ay, const double *phi, int *sel, double *u,
     for (k = 0; k < n; ++k) {{
         rd_output o;
         for (i = 0; i < m; ++i) phi_model[k * m + i] = (double)st.x[i][0];
-        s = (int)rd_step(&st, (rd_real_t)ay[k], (rd_real_t)phi[k], &o);
-        if (s != 0) return s;
+        status[k] = (int)rd_step(&st, (rd_real_t)ay[k], (rd_real_t)phi[k], &o);
         sel[k] = (int)o.selected;
         u[k] = (double)o.brake_force_n;
         active[k] = (int)o.active;
@@ -202,6 +203,7 @@ int shim_run(size_t n, const double *ay, const double *phi, int *sel, double *u,
             cost_i[k * m + i] = (double)st.cost_i[i];
         }}
     }}
+    *rejected = (unsigned int)st.rejected;
     return 0;
 }}
 """
@@ -217,31 +219,39 @@ class RuntimeLib:
 
     def __post_init__(self):
         dp, ip = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
-        self.lib.shim_run.argtypes = [ctypes.c_size_t, dp, dp, ip, dp, ip, dp, dp, dp]
+        self.lib.shim_run.argtypes = [ctypes.c_size_t, dp, dp, ip, dp, ip, dp, dp, dp, ip,
+                                      ctypes.POINTER(ctypes.c_uint)]
         self.lib.shim_step.argtypes = [ctypes.c_double, ctypes.c_double, ip, dp, ip]
 
     def run(self, a_y: np.ndarray, phi: np.ndarray) -> dict[str, np.ndarray]:
+        """rd_init, then rd_step on every sample: selection, u, active, the per-model internals
+        (phi_model before the step, cost_j and cost_i after it), the status of each sample and
+        the state's rejected-sample count."""
         n, m = len(a_y), self.n_models
         a_y = np.ascontiguousarray(a_y, dtype=np.float64)
         phi = np.ascontiguousarray(phi, dtype=np.float64)
         out = {"selected": np.zeros(n, np.int32), "u": np.zeros(n), "active": np.zeros(n, np.int32),
-               "phi_model": np.zeros((n, m)), "cost_j": np.zeros((n, m)), "cost_i": np.zeros((n, m))}
+               "phi_model": np.zeros((n, m)), "cost_j": np.zeros((n, m)), "cost_i": np.zeros((n, m)),
+               "status": np.zeros(n, np.int32)}
         dp, ip = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
+        rejected = ctypes.c_uint()
         rc = self.lib.shim_run(n, a_y.ctypes.data_as(dp), phi.ctypes.data_as(dp),
                                out["selected"].ctypes.data_as(ip), out["u"].ctypes.data_as(dp),
                                out["active"].ctypes.data_as(ip), out["phi_model"].ctypes.data_as(dp),
-                               out["cost_j"].ctypes.data_as(dp), out["cost_i"].ctypes.data_as(dp))
-        assert rc == 0, f"rd_step returned {rc}"
+                               out["cost_j"].ctypes.data_as(dp), out["cost_i"].ctypes.data_as(dp),
+                               out["status"].ctypes.data_as(ip), ctypes.byref(rejected))
+        assert rc == 0, f"rd_init returned {rc}"
+        out["rejected"] = int(rejected.value)
         return out
 
     def init(self) -> None:
         assert self.lib.shim_init() == 0
 
-    def step(self, a_y: float, phi: float) -> tuple[int, float, int]:
+    def step(self, a_y: float, phi: float) -> tuple[int, float, int, int]:
+        """One rd_step: (selected, u, active, status)."""
         sel, u, act = ctypes.c_int(), ctypes.c_double(), ctypes.c_int()
         rc = self.lib.shim_step(a_y, phi, ctypes.byref(sel), ctypes.byref(u), ctypes.byref(act))
-        assert rc == 0, f"rd_step returned {rc}"
-        return sel.value, u.value, act.value
+        return sel.value, u.value, act.value, int(rc)
 
 
 def build_runtime_lib(header: Path, out_dir: Path, *, double: bool = False, extra: tuple = ()) -> RuntimeLib:
@@ -333,10 +343,20 @@ def gain_table(des: Design, dtype=np.float64) -> np.ndarray:
     return np.array([sgn * e.gain for e in des.gains.entries], dtype=np.float64).astype(dtype)
 
 
-def proportional_reference(des: Design, selected: np.ndarray, a_y: np.ndarray, dtype) -> np.ndarray:
-    """u = GAIN_SIGN * gain[sel] * a_y while |a_y| > threshold (strict), computed in ``dtype`` from
-    the ``dtype``-rounded a_y; with ``float64`` the gain is the design's unrounded value."""
+def proportional_reference(des: Design, selected: np.ndarray, a_y: np.ndarray, dtype,
+                           status: np.ndarray | None = None) -> np.ndarray:
+    """u = clip(GAIN_SIGN * gain[sel] * a_y) while |a_y| > threshold (strict), computed in ``dtype``
+    from the ``dtype``-rounded a_y; with ``float64`` the gain is the design's unrounded value.
+    The clip is the header's MAX_BRAKE_FORCE_N (the type's largest value without a limit); u is 0
+    where ``status`` (the gate's, one per sample) is not 0."""
     a = np.asarray(a_y, dtype=np.float32).astype(dtype)  # what the firmware reads
     g = gain_table(des, dtype)[np.asarray(selected)]
     thr = np.float32(des.gains.activation_threshold_mps2).astype(dtype)  # the header's literal
-    return np.where(np.abs(a) > thr, g * a, dtype(0.0))
+    lim = des.spec.controller.max_brake_force_n
+    lim = np.finfo(np.float32).max if lim is None else np.float32(lim)
+    lim = np.asarray(lim, dtype=np.float32).astype(dtype)
+    with np.errstate(invalid="ignore", over="ignore"):
+        u = np.where(np.abs(a) > thr, np.clip(g * a, -lim, lim), dtype(0.0))
+    if status is not None:
+        u = np.where(np.asarray(status) == 0, u, dtype(0.0))
+    return u

@@ -89,7 +89,8 @@ def test_the_table_carries_the_shipped_gains_and_margins_of_the_json(tmp_path):
         assert row["note"] == "at limit"  # design.ltr_margin 0: the bisection lands on the limit
     assert "k" not in rows[0] and "c" not in rows[0] and "N m/rad" not in r.stdout  # single-valued axes
     assert "verdict: the design set holds at all 2 grid points, with no margin" in flat(r.stdout)
-    assert all(len(line) <= 100 for line in r.output.splitlines())
+    # (the "wrote PATH" lines carry pytest's temporary paths, whose length is not ours)
+    assert all(len(line) <= 100 for line in r.output.splitlines() if not line.startswith("wrote "))
 
     # The pure stage behind it: the same numbers, unrounded.
     from rolldesign.analysis.summary import synth_summary
@@ -114,7 +115,10 @@ def test_warnings_no_margin_and_a_maneuver_outside_the_design_set(tmp_path):
 
 
 def test_no_warning_with_a_margin_and_every_maneuver_designed(tmp_path):
-    spec = write_spec(tmp_path, _merge(TWO_H, {"design": {"ltr_margin": 0.01}}), drop_elk=True)
+    # The 1 % margin asks for a little more brake force at h = 0.85 (6.38 kN) than mu m g / 2 =
+    # 6.3765 kN with the default friction 1.0: a grippier road keeps the brake warning away too.
+    spec = write_spec(tmp_path, _merge(TWO_H, {"design": {"ltr_margin": 0.01}, "vehicle": {"tyre_road_friction": 1.1}}),
+                      drop_elk=True)
     r, _ = synth(tmp_path, spec)
     assert r.exit_code == 0, r.output
     assert r.stderr == ""
@@ -173,7 +177,8 @@ def test_several_k_and_c_and_long_maneuver_names_fit_100_columns(tmp_path):
     spec.write_text(yaml.safe_dump(doc, sort_keys=False))
     r, out = synth(tmp_path, spec)
     assert r.exit_code == 0, r.output
-    assert all(len(line) <= 100 for line in r.output.splitlines()), max(r.output.splitlines(), key=len)
+    table = [line for line in r.output.splitlines() if not line.startswith("wrote ")]
+    assert all(len(line) <= 100 for line in table), max(table, key=len)
     rows = table_rows(r.stdout)
     entries = json.loads((out / "mmst_table2" / "mmst_table2.json").read_text())["gains"]["entries"]
     assert [(float(row["k"]), float(row["c"])) for row in rows] == [

@@ -231,10 +231,11 @@ class Lever:
     hold_threshold_mps2: float | None
 
 
-def case_seed(spec_sha256: str, point_index: int, speed_mps: float, controller: str, seed: int) -> int:
-    """The seed of one case: SHA-256 of the spec hash, grid index, speed (repr), controller and
-    ``verify.search.seed``, as a 64-bit integer (independent of the run order and of workers)."""
-    text = f"{spec_sha256}|{int(point_index)}|{float(speed_mps)!r}|{controller}|{int(seed)}"
+def case_seed(base: str, point_index: int, speed_mps: float, controller: str, seed: int) -> int:
+    """The seed of one case: SHA-256 of ``base`` (``design.compose.seed_base``: the design
+    fingerprint), grid index, speed (repr), controller and ``verify.search.seed``, as a 64-bit
+    integer (independent of the run order and of workers)."""
+    text = f"{base}|{int(point_index)}|{float(speed_mps)!r}|{controller}|{int(seed)}"
     return int.from_bytes(hashlib.sha256(text.encode("utf-8")).digest()[:8], "little")
 
 

@@ -473,6 +473,20 @@ def text_table(columns: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     return "\n".join([line(cells[0]), "  ".join("-" * w for w in widths)] + [line(r) for r in cells[1:]])
 
 
+def over_brake_capacity(sim: Simulation, spec) -> tuple[float, tuple[tuple[str, float], ...]]:
+    """The tyres' differential brake capacity F_max = mu m g / 2 (N, ``gains.brake_capacity_n``) and
+    the runs whose peak brake force exceeds it (by more than ``summary.BRAKE_RTOL``): ``(F_max,
+    ((controller label, peak |u| in N), ...))`` in run order. The simulation limits |u| only to
+    ``controller.max_brake_force_n``, as the design does."""
+    from rolldesign.analysis.summary import BRAKE_RTOL
+    from rolldesign.design.gains import brake_capacity_n
+
+    cap = brake_capacity_n(spec)
+    over = tuple((run.label, run.metrics.peak_brake_force_n) for run in sim.runs
+                 if run.metrics.peak_brake_force_n > cap * (1.0 + BRAKE_RTOL))
+    return cap, over
+
+
 def describe_case(sim: Simulation, spec) -> str:
     """One line naming the case: maneuver, amplitude, speed, true vehicle, right model, sensors."""
     c, s = sim.case, sim.sensors

@@ -1,6 +1,7 @@
 """What a design's gains achieve on its design set, per grid point (after the design, beside the
 emitters): the shipped gain, the binding scenario, its peak |LTR_d| and the margin to
-``limits.ltr_limit``, the facts behind `rolldesign synth`'s table, verdict and warnings.
+``limits.ltr_limit``, the brake force it needs against what the tyres can give, the facts behind
+`rolldesign synth`'s table, verdict and warnings.
 
 Pure: a ``Design`` in, a frozen ``SynthSummary`` out; the CLI words and prints it.
 """
@@ -11,9 +12,10 @@ import math
 from dataclasses import dataclass
 
 from rolldesign.design.compose import Design
+from rolldesign.design.gains import brake_capacity_n
 from rolldesign.spec.grid import grid_axes
 
-__all__ = ["ZERO_MARGIN", "GainRow", "SynthSummary", "synth_summary"]
+__all__ = ["ZERO_MARGIN", "BRAKE_RTOL", "GainRow", "SynthSummary", "synth_summary"]
 
 # A margin below this fraction of limits.ltr_limit counts as none: the design set sits at the
 # limit. The bisection stops at the smallest gain that holds, so with design.ltr_margin = 0 the
@@ -21,6 +23,10 @@ __all__ = ["ZERO_MARGIN", "GainRow", "SynthSummary", "synth_summary"]
 # specs/mmst_table2.yaml, design.bisection.tolerance = 0.5 N per m/s^2): 0.1 % is above that
 # resolution and far below the 1 % of a deliberate design.ltr_margin.
 ZERO_MARGIN = 1e-3
+# A peak brake force counts as above the tyres' capacity when it exceeds it by more than this
+# fraction: a design saturated at controller.max_brake_force_n = F_max peaks at F_max exactly,
+# and floating-point noise must not make that a warning.
+BRAKE_RTOL = 1e-9
 
 
 @dataclass(frozen=True)
@@ -57,6 +63,14 @@ class GainRow:
         ``margin`` in % of ``limits.ltr_limit``.
     at_limit : bool
         ``margin < ZERO_MARGIN x limits.ltr_limit``: no margin to speak of (or below the limit).
+    peak_brake_force_n : float
+        Peak |u| of the binding scenario at the gain, N (the JSON's ``peak_brake_force_n``; nan if
+        the gains were built without it).
+    over_brake_capacity : bool
+        ``peak_brake_force_n`` above ``SynthSummary.brake_capacity_n`` (by more than ``BRAKE_RTOL``).
+    diagnosis : tuple of str
+        An infeasible point's message with its ranked remedies, one line per item
+        (``gains.GainEntry.diagnosis``); empty for a feasible point.
     """
 
     index: int
@@ -75,6 +89,9 @@ class GainRow:
     margin: float
     margin_pct: float
     at_limit: bool
+    peak_brake_force_n: float = math.nan
+    over_brake_capacity: bool = False
+    diagnosis: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -102,6 +119,13 @@ class SynthSummary:
     unused_maneuvers : tuple of str
         Maneuvers of ``spec.maneuvers`` not in ``design.maneuvers``, in spec order (the gains are
         not designed for them); empty without a design section.
+    brake_capacity_n : float
+        F_max = mu m g / 2, N (``gains.brake_capacity_n``): the differential brake force the
+        tyres of one side can give.
+    tyre_road_friction, mass_kg, gravity_mps2 : float
+        mu, m and g of that product (``vehicle.*``).
+    max_brake_force_n : float or None
+        ``controller.max_brake_force_n`` (None: unlimited).
     """
 
     spec_name: str
@@ -114,6 +138,11 @@ class SynthSummary:
     varying_axes: tuple[str, ...]
     rows: tuple[GainRow, ...]
     unused_maneuvers: tuple[str, ...]
+    brake_capacity_n: float = math.nan
+    tyre_road_friction: float = math.nan
+    mass_kg: float = math.nan
+    gravity_mps2: float = math.nan
+    max_brake_force_n: float | None = None
 
     @property
     def infeasible(self) -> tuple[GainRow, ...]:
@@ -124,6 +153,11 @@ class SynthSummary:
     def at_limit(self) -> tuple[GainRow, ...]:
         """Feasible rows with no margin (``GainRow.at_limit``)."""
         return tuple(r for r in self.rows if r.feasible and r.at_limit)
+
+    @property
+    def over_brake_capacity(self) -> tuple[GainRow, ...]:
+        """Rows whose binding scenario brakes harder than the tyres can (``GainRow.over_brake_capacity``)."""
+        return tuple(r for r in self.rows if r.over_brake_capacity)
 
     @property
     def tightest(self) -> GainRow | None:
@@ -150,6 +184,7 @@ def synth_summary(design: Design) -> SynthSummary:
     sign = 1.0 if spec.controller.gain_sign == "physical" else -1.0  # as emit.jsonout.gain_sign_factor
     rows: list[GainRow] = []
     unused: tuple[str, ...] = ()
+    cap = brake_capacity_n(spec)
     if design.gains is not None and spec.design is not None:
         for e in design.gains.entries:
             p = e.point.params
@@ -161,7 +196,10 @@ def synth_summary(design: Design) -> SynthSummary:
                 maneuver=e.binding.maneuver, steering_fraction=float(e.binding.fraction),
                 speed_mps=float(e.binding.speed_mps), peak_ltr=float(e.peak_ltr),
                 certified_peak_ltr=float(e.certified_peak_ltr), margin=margin,
-                margin_pct=100.0 * margin / limit, at_limit=margin < ZERO_MARGIN * limit))
+                margin_pct=100.0 * margin / limit, at_limit=margin < ZERO_MARGIN * limit,
+                peak_brake_force_n=float(e.peak_brake_force_n),
+                over_brake_capacity=bool(e.peak_brake_force_n > cap * (1.0 + BRAKE_RTOL)),
+                diagnosis=tuple(e.diagnosis)))
         designed = set(spec.design.maneuvers)
         unused = tuple(name for name in spec.maneuvers if name not in designed)
     return SynthSummary(
@@ -170,4 +208,8 @@ def synth_summary(design: Design) -> SynthSummary:
         gain_sign=spec.controller.gain_sign,
         criterion=design.gains.criterion if design.gains is not None else "",
         gain_max=float(spec.design.bisection.gain_max) if spec.design is not None else math.nan,
-        varying_axes=varying, rows=tuple(rows), unused_maneuvers=unused)
+        varying_axes=varying, rows=tuple(rows), unused_maneuvers=unused, brake_capacity_n=cap,
+        tyre_road_friction=float(spec.vehicle.tyre_road_friction), mass_kg=float(spec.vehicle.mass_kg),
+        gravity_mps2=float(spec.vehicle.gravity_mps2),
+        max_brake_force_n=(None if spec.controller.max_brake_force_n is None
+                           else float(spec.controller.max_brake_force_n)))

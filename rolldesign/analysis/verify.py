@@ -72,7 +72,7 @@ import numpy as np
 
 from rolldesign import __version__
 from rolldesign.analysis import adversary
-from rolldesign.design.compose import Design
+from rolldesign.design.compose import Design, seed_base
 from rolldesign.errors import Problem, SpecError
 from rolldesign.design.gains import Scenario, certified_peak_ltr, closed_loop, design_scenarios, l1_norm
 from rolldesign.spec.grid import GridPoint, worst_case_index
@@ -841,7 +841,7 @@ def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | No
                           for kind, rate in _starts(("design_worst", "l1"), su, worst[j], inputs, loops[j], ()))
             cases_in.append(adversary.SearchCase(
                 plant=i, speed_mps=v, gain=gains[j], model=single_track(veh, points[i].params, v),
-                seed=adversary.case_seed(design.spec_sha256, points[i].index, v, ctrl, sc.seed), known=known))
+                seed=adversary.case_seed(seed_base(design), points[i].index, v, ctrl, sc.seed), known=known))
         res = adversary.global_search(plants, cases_in, space=space, population=sc.population,
                                       generations=sc.generations, runs=sc.runs, knots=sc.knots, families=sc.families)
         searched = dict(zip(gain_keys, res))

@@ -8,13 +8,16 @@ any change of meaning does (acados hashes a sorted JSON dump for the same reason
 
 from __future__ import annotations
 
+import hashlib
+import json
 from dataclasses import dataclass
 from pathlib import PurePath
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
-from rolldesign.errors import DesignError
+from rolldesign.errors import DesignError, Problem, SpecError
 from rolldesign.design.estimator import EstimatorBank, synthesize_bank
 from rolldesign.spec.grid import GridPoint, grid_points
 from rolldesign.model.vehicle import VehicleParams
@@ -33,9 +36,10 @@ class Design:
     sliding: Any  # slidingmode.SlidingModeDesign | None (None when sliding_mode.enabled is false)
 
 
-def design(spec: Spec, *, source_name: str) -> Design:
+def design(spec: Spec, *, source_name: str, progress: Callable[[str, int, int], None] | None = None) -> Design:
     """Run every design stage for ``spec``. Raises DesignError when a stage cannot produce a
-    trustworthy result (the message names the stage and the grid point)."""
+    trustworthy result (the message names the stage and the grid point). ``progress(stage, done,
+    total)``: see ``gains.tune_gains`` (the gain design is the long stage of a large grid)."""
     veh = VehicleParams.from_spec(spec.vehicle)
     points = grid_points(spec)
     bank = synthesize_bank(spec, veh, points)
@@ -43,7 +47,7 @@ def design(spec: Spec, *, source_name: str) -> Design:
     if spec.design is not None:
         from rolldesign.design.gains import tune_gains
 
-        gains = tune_gains(spec, veh, points)
+        gains = tune_gains(spec, veh, points, progress=progress)
     sliding = None
     if spec.sliding_mode.enabled:
         from rolldesign.design.slidingmode import design_sliding_mode
@@ -60,7 +64,53 @@ def design(spec: Spec, *, source_name: str) -> Design:
         sliding=sliding,
     )
     check_finite(d)
+    _check_verification(d)
     return d
+
+
+def design_fingerprint(spec: Spec, gains) -> str:
+    """SHA-256 of what a verify result is of: the vehicle, the grid, the limits, the controller
+    (law, levels, threshold, brake limit), the loop's time step, duration, speeds and speed law,
+    and the shipped gains (physical, as their shortest round-trip decimal), values at their
+    defaults left out. The estimator, the output and the verify settings do not enter: verify's
+    closed loop does not depend on them."""
+    d = spec.design
+    # Values at their defaults are left out, so that a key a newer rolldesign adds with a default
+    # (one that keeps the loop as it was) leaves every fingerprint, and so every record, valid.
+    dump = {"mode": "json", "by_alias": True, "exclude_defaults": True}
+    doc = {
+        "vehicle": spec.vehicle.model_dump(**dump),
+        "uncertainty": spec.uncertainty.model_dump(**dump),
+        "limits": spec.limits.model_dump(**dump),
+        "controller": spec.controller.model_dump(**dump),
+        "loop": {"speeds_mps": list(d.speeds_mps), "time_step_s": d.time_step_s, "duration_s": d.duration_s,
+                 "speed_dynamics": d.speed_dynamics},
+        "gains": [repr(float(e.gain)) for e in gains.entries],
+    }
+    text = json.dumps(doc, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def seed_base(d: Design) -> str:
+    """What verify's case seeds derive from (adversary.case_seed): the design fingerprint, so that
+    a key verify does not depend on (the estimator, the output, a new key with a default) leaves
+    every search, and so a hardened spec's record, reproducible bit for bit; the spec hash for a
+    spec without gains."""
+    return d.spec_sha256 if d.gains is None else design_fingerprint(d.spec, d.gains)
+
+
+def _check_verification(d: Design) -> None:
+    rec = d.spec.verification
+    if rec is None or d.gains is None:
+        return
+    fp = design_fingerprint(d.spec, d.gains)
+    if rec.design_fingerprint != fp:
+        raise SpecError([Problem(
+            f"the record is of a design with fingerprint {rec.design_fingerprint[:12]}..., this spec designs "
+            f"{fp[:12]}...: the vehicle, the grid, the limits, the controller, the loop or the gains changed after "
+            "`rolldesign harden` verified it, so its verified peaks no longer apply. To change: run rolldesign "
+            "harden on the source spec again, or delete the verification section (the artifacts then claim no "
+            "verified peak)", path="verification.design_fingerprint")])
 
 
 def _finite(stage: str, where: str, what: str, value) -> None:

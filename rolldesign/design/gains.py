@@ -22,6 +22,13 @@ Two criteria, both reported for every gain (``design.criterion`` picks the one b
 The simulation criterion runs the spec's activation law: the threshold (13) or ``roll_ltr``
 (``sim.LoopSettings.from_spec``; the on/off state and on-timer per scenario in the kernel).
 
+Beside the gain, every grid point records the peak brake force |u| of its binding scenario at
+the shipped gain (``GainEntry.peak_brake_force_n``), to be compared with what the tyres can give,
+``brake_capacity_n`` = mu m g / 2 (docs/spec.md, "The brake limit in the design"); it never
+changes a gain. A point where no gain up to ``gain_max`` holds gets ranked remedies
+(``Remedy``, ``_remedies``): a handful of candidate changes of the spec, each simulated on that
+point's design set, and the smallest gain that holds for those that hold.
+
 Sign: u > 0 brakes the right wheels and B_u = [0, -T/(2 Jzz), 0, 0] (eq. (3)), so with
 u = K a_y the stabilising gains are K >= 0 ("physical"). The paper's table (14) prints -K.
 """
@@ -30,7 +37,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,12 +48,14 @@ from rolldesign.spec.grid import GridPoint
 from rolldesign.model.vehicle import RollParams, VehicleParams, single_track
 from rolldesign.spec.schema import MAX_BISECTION_STEPS
 from rolldesign.sim.kernel import (MIN_SPEED_MPS, Batch, LoopSettings, PlantTable, SteeringInputs, plant_table, simulate_batch,
-                  simulate_reference, steering_inputs)
+                  simulate_reference, steering_inputs, trace_reference)
 
 __all__ = [
     "Scenario",
     "GainEntry",
     "GainSchedule",
+    "Remedy",
+    "brake_capacity_n",
     "tune_gains",
     "tune_gains_reference",
     "design_scenarios",
@@ -63,7 +72,45 @@ _L1_CHUNK = 1 << 16
 _L1_MAX_SAMPLES = 1 << 24
 
 
+# Scenarios per trace_reference call of ``_peak_brake_forces`` (memory: some 0.8 MB per scenario
+# of 10,000 steps).
+_TRACE_CHUNK = 64
+
+
 # --------------------------------------------------------------------------- result types
+@dataclass(frozen=True)
+class Remedy:
+    """One change of the spec that might let an infeasible grid point hold, and what the
+    simulation (or the certified bound) says it reaches there.
+
+    Attributes
+    ----------
+    change : str
+        The change, in spec keys: ``lower controller.activation_threshold_mps2 to 2 (now 4 m/s^2)``.
+    gain : float
+        The gain it was evaluated at (the top of its bracket: ``gain_max``, or the raised one), N
+        per m/s^2.
+    peak_ltr : float
+        Worst peak |LTR_d| over the point's design set, so changed, at ``gain`` (``math.inf``: the
+        always-active loop is unstable, or the run is not finite).
+    holds : bool
+        ``peak_ltr`` is within the design limit.
+    hold_gain : float
+        The smallest gain that holds with the change (bisection to ``design.bisection.tolerance``
+        on the point's design set); ``math.nan`` if it does not hold or was not bisected.
+    verdict : str
+        ``holds``; ``helps, not enough`` (cuts the excess over the limit by a quarter or more);
+        ``does not help``; ``worse``.
+    """
+
+    change: str
+    gain: float
+    peak_ltr: float
+    holds: bool
+    hold_gain: float
+    verdict: str
+
+
 @dataclass(frozen=True)
 class Scenario:
     """One scenario of the design set: a maneuver (its name in ``spec.maneuvers``) at a fraction
@@ -100,6 +147,15 @@ class GainEntry:
         The design speed giving ``certified_peak_ltr``.
     bisection_steps : int
         Halvings of the bracket for this point (0 when K = 0 holds or the point is infeasible).
+    peak_brake_force_n : float
+        Peak |u| of the binding scenario at ``gain``, N: the largest |u| at the step ends of its
+        numpy reference run (``sim.trace_reference``), saturation included. ``math.nan`` for an
+        entry built without it.
+    remedies : tuple of Remedy
+        An infeasible point's remedies, ranked (best first); empty for a feasible point.
+    diagnosis : tuple of str
+        An infeasible point's message, one line per item (continuation lines indented): the
+        ``[gains]`` error, or the warning under ``design.on_infeasible: emit``.
     """
 
     point: GridPoint
@@ -112,6 +168,9 @@ class GainEntry:
     certified_peak_ltr: float
     bisection_steps: int
     certified_binding_speed_mps: float = math.nan
+    peak_brake_force_n: float = math.nan
+    remedies: tuple[Remedy, ...] = ()
+    diagnosis: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -187,31 +246,46 @@ class _Evaluator:
                  first: np.ndarray | None = None) -> _Evaluation:
         """Worst case of point ``idx[j]`` at gain ``gains[j]``. ``first[j]`` is a scenario to run
         first within the point's group (the likely binding one, so a failure aborts early)."""
-        n_s = len(self.scenarios)
-        order = np.tile(np.arange(n_s), (len(idx), 1))
+        return self.run(idx, gains, stop=stop, first=first)
+
+    def run(self, idx: np.ndarray, gains: np.ndarray, *, stop: bool, first: np.ndarray | None = None,
+            settings: LoopSettings | None = None, scenarios: np.ndarray | None = None, speed_scale: float = 1.0,
+            finite: bool = True) -> _Evaluation:
+        """``__call__`` with the design set changed, for the remedies of an infeasible point:
+        ``settings`` instead of the spec's loop settings, only the ``scenarios`` (indices of
+        ``self.scenarios``, the same for every point; default all), every entry speed times
+        ``speed_scale``. ``finite=False``: a non-finite peak (a changed loop the RK4 step cannot
+        integrate) counts as an infinite peak that fails, instead of raising."""
+        sub = (np.arange(len(self.scenarios), dtype=np.int64) if scenarios is None
+               else np.asarray(scenarios, dtype=np.int64))
+        n_s = len(sub)
+        order = np.tile(sub, (len(idx), 1))
         if first is not None:
             for j, f in enumerate(first):
-                order[j] = np.concatenate(([f], np.delete(np.arange(n_s), f)))
+                order[j] = np.concatenate(([f], sub[sub != f]))
         scen = order.ravel()
         grp = np.repeat(np.arange(len(idx)), n_s)
-        batch = Batch(plant=np.repeat(idx, n_s), steering=self.input_of[scen], speed_mps=self.speeds[scen],
+        speeds = self.speeds[scen] if speed_scale == 1.0 else self.speeds[scen] * speed_scale
+        batch = Batch(plant=np.repeat(idx, n_s), steering=self.input_of[scen], speed_mps=speeds,
                       gain=np.repeat(gains, n_s), group=grp)
-        res = self.simulate(self.plants, self.inputs, batch, settings=self.settings, stop_at_violation=stop)
+        res = self.simulate(self.plants, self.inputs, batch, settings=settings or self.settings,
+                            stop_at_violation=stop)
         self.calls += 1
         self.scenarios_run += batch.size
         peak = res.peak_ltr.reshape(len(idx), n_s)
         bad = ~np.isfinite(peak)
-        if bad.any():
+        if bad.any() and finite:
             # NaN > limit is False: without this a NaN peak would count as holding.
             j, s = map(int, np.argwhere(bad)[0])
             raise DesignError("gains", f"grid point {self.labels[idx[j]]}: the simulation of "
                                        f"{_scenario_text(self.scenarios[order[j, s]])} at K = {gains[j]:g} "
                                        f"gives a non-finite peak |LTR_d| ({peak[j, s]!r}): a numerical fault; "
                                        "check design.time_step_s and the vehicle parameters")
+        peak = np.where(bad, np.inf, peak)
         worst_j = np.argmax(peak, axis=1)
         rows = np.arange(len(idx))
         return _Evaluation(
-            holds=~res.violated.reshape(len(idx), n_s).any(axis=1),
+            holds=~(res.violated.reshape(len(idx), n_s) | bad).any(axis=1),
             worst=peak[rows, worst_j],
             binding=order[rows, worst_j],
             t_peak=res.t_peak_s.reshape(len(idx), n_s)[rows, worst_j],
@@ -400,7 +474,8 @@ def _certified(veh: VehicleParams, pt: GridPoint, gain: float, speeds_mps, delta
 
 
 # --------------------------------------------------------------------------- bisection
-def tune_gains(spec, veh: VehicleParams, points: tuple[GridPoint, ...]) -> GainSchedule:
+def tune_gains(spec, veh: VehicleParams, points: tuple[GridPoint, ...], *,
+               progress: Callable[[str, int, int], None] | None = None) -> GainSchedule:
     """The minimal gain of every grid point (MMST paper section 3.2, table (14)).
 
     Per point: K = 0 if the uncontrolled car holds; otherwise bisection on [0, gain_max] to
@@ -414,9 +489,15 @@ def tune_gains(spec, veh: VehicleParams, points: tuple[GridPoint, ...]) -> GainS
     DesignError
         ``[gains]``: no gain up to gain_max holds at some grid point (unless
         ``design.on_infeasible == "emit"``, which returns the point with ``feasible=False``),
-        or the returned gain failed its re-check.
+        or the returned gain failed its re-check. An infeasible point's message (one problem
+        per point, at most ``_MAX_REPORTED`` and a count) ranks the remedies ``_remedies``
+        simulated; under ``emit`` it is the point's ``diagnosis`` and a warning.
+
+    ``progress(stage, done, total)``, if given, is told each step: the bracket, each halving
+    (``total`` is the most halvings the tolerance allows), the final re-simulation, and the
+    certified bounds point by point (in steps of about 5 %): a large grid is seen advancing.
     """
-    return _tune(spec, veh, points, simulate=simulate_batch)
+    return _tune(spec, veh, points, simulate=simulate_batch, progress=progress)
 
 
 def tune_gains_reference(spec, veh: VehicleParams, points: tuple[GridPoint, ...]) -> GainSchedule:
@@ -432,7 +513,12 @@ def design_limit(spec) -> float:
     return float(spec.limits.ltr_limit) * (1.0 - float(spec.design.ltr_margin))
 
 
-def _tune(spec, veh: VehicleParams, points: tuple[GridPoint, ...], *, simulate) -> GainSchedule:
+def _tune(spec, veh: VehicleParams, points: tuple[GridPoint, ...], *, simulate,
+          progress: Callable[[str, int, int], None] | None = None) -> GainSchedule:
+    def report(stage: str, done: int, total: int) -> None:
+        if progress is not None:
+            progress(stage, done, total)
+
     d = spec.design
     if d is None:
         raise ValueError("spec has no design section")
@@ -449,8 +535,12 @@ def _tune(spec, veh: VehicleParams, points: tuple[GridPoint, ...], *, simulate) 
 
     # K = 0 and K = gain_max for every point, full runs: the uncontrolled peaks, the top of the
     # bracket, and the best peak reached if it is infeasible.
+    report("gains: K = 0 and K = gain_max", 0, 1)
     both = ev(np.concatenate([idx_all, idx_all]), np.concatenate([np.zeros(n_pts), np.full(n_pts, gmax)]),
               stop=False)
+    report("gains: K = 0 and K = gain_max", 1, 1)
+    # (the halvings the tolerance needs: every bracket starts as [0, gain_max])
+    halvings = min(MAX_BISECTION_STEPS, max(1, math.ceil(math.log2(gmax / tol)))) if tol > 0 else MAX_BISECTION_STEPS
     unc = _take(both, slice(0, n_pts))
     top = _take(both, slice(n_pts, 2 * n_pts))
     samples: list[list[tuple[float, float, bool, bool]]] = [  # (K, worst, holds, complete)
@@ -498,12 +588,21 @@ def _tune(spec, veh: VehicleParams, points: tuple[GridPoint, ...], *, simulate) 
         hi[act] = np.where(holds, mid, hi[act])
         lo[act] = np.where(holds, lo[act], mid)
         steps[act] += 1
+        report("gains: bisection", int(steps.max()), halvings)
 
     feasible = ok0 | oktop
     gains = shipped_gains(np.where(feasible, hi, gmax), spec.output.c_scalar)
     # Re-simulate every point at its gain, full runs: verification and the reported numbers.
+    report("gains: re-simulation at the gains", 0, 1)
     fin = ev(idx_all, gains, stop=False)
-    certs = [_certified(veh, points[i], float(gains[i]), speeds, delta_max) for i in range(n_pts)]
+    report("gains: re-simulation at the gains", 1, 1)
+    every = max(1, n_pts // 20)
+    certs = []
+    for i in range(n_pts):
+        if i % every == 0:
+            report("gains: certified L1 bounds", i, n_pts)
+        certs.append(_certified(veh, points[i], float(gains[i]), speeds, delta_max))
+    report("gains: certified L1 bounds", n_pts, n_pts)
 
     for i in range(n_pts):
         samples[i].append((float(gains[i]), float(fin.worst[i]), bool(fin.holds[i]), True))
@@ -512,6 +611,11 @@ def _tune(spec, veh: VehicleParams, points: tuple[GridPoint, ...], *, simulate) 
             csamples[i].append((float(gains[i]), certs[i][0]))
             warnings += _monotonicity_warnings(points[i], [(k, v, v <= limit, True) for k, v in csamples[i]],
                                                "certified", 1e-9)
+
+    # The brake force the gains ask for (never a design input: brake_capacity_n is for warnings).
+    report("gains: peak brake force of the binding scenarios", 0, 1)
+    peak_u = _peak_brake_forces(ev, idx_all, gains, fin.binding)
+    report("gains: peak brake force of the binding scenarios", 1, 1)
 
     entries, infeasible = [], []
     for i, pt in enumerate(points):
@@ -534,13 +638,28 @@ def _tune(spec, veh: VehicleParams, points: tuple[GridPoint, ...], *, simulate) 
             point=pt, gain=float(gains[i]), feasible=bool(feasible[i] and holds), peak_ltr=float(fin.worst[i]),
             binding=sc, t_peak_s=float(fin.t_peak[i]), peak_ltr_uncontrolled=float(unc.worst[i]),
             certified_peak_ltr=float(certs[i][0]), bisection_steps=int(steps[i]),
-            certified_binding_speed_mps=float(certs[i][1]),
+            certified_binding_speed_mps=float(certs[i][1]), peak_brake_force_n=float(peak_u[i]),
         ))
     if infeasible:
-        msgs = [_infeasible_text(spec, points[i], samples[i], ev, top, i, certs[i], measure) for i in infeasible]
+        report("gains: remedies of the infeasible points", 0, 1)
+        remedies, notes = _remedies(spec, veh, points, ev, infeasible, top, certs, peak_u, measure)
+        report("gains: remedies of the infeasible points", 1, 1)
+        texts = []
+        for i in infeasible:
+            lines = _infeasible_lines(spec, points[i], samples[i], ev, top, i, certs[i], measure, peak_u[i],
+                                      remedies[i], notes)
+            entries[i] = dataclasses.replace(entries[i], remedies=remedies[i], diagnosis=tuple(lines))
+            texts.append("\n".join(lines))
         if d.on_infeasible == "error":
-            raise DesignError("gains", "\n".join(msgs))
-        warnings += msgs
+            # One problem per point, each printed with its own `error: FILE:` prefix; after
+            # _MAX_REPORTED points, a count (every point's text is in the JSON under `emit`).
+            shown = texts[:_MAX_REPORTED]
+            if len(texts) > _MAX_REPORTED:
+                shown.append(f"... and {len(texts) - _MAX_REPORTED} more grid point(s) where no gain up to "
+                             f"design.bisection.gain_max = {gmax:g} holds (design.on_infeasible: emit writes "
+                             "them all, with their remedies, into the JSON's gains.warnings)")
+            raise DesignError("gains", shown)
+        warnings += texts
     return GainSchedule(entries=tuple(entries), criterion=d.criterion,
                         activation_threshold_mps2=float(spec.controller.activation_threshold_mps2),
                         warnings=tuple(warnings))
@@ -635,28 +754,278 @@ def _peak_text(sim_peak: float, cert_peak: float, measure) -> str:
     return f"certified {cert_peak:.4f}" if measure is not None else f"simulated {sim_peak:.4f}"
 
 
-def _infeasible_text(spec, pt: GridPoint, samples, ev: _Evaluator, top: _Evaluation, i: int, cert, measure) -> str:
+# --------------------------------------------------------------------------- brakes and remedies
+# Infeasible grid points a design error spells out one by one; the rest are counted.
+_MAX_REPORTED = 10
+# A remedy "helps" when it cuts the excess of the peak over the limit by at least this fraction.
+_HELPS = 0.25
+# Ratios of the remedies: a larger bracket (the first the RK4 step can integrate), slower speeds.
+_GAIN_FACTORS = (4.0, 2.0)
+_SPEED_FACTOR = 0.9
+
+
+def brake_capacity_n(spec) -> float:
+    """The differential brake force the tyres can give, N: ``F_max = mu m g / 2``
+    (``vehicle.tyre_road_friction``, ``vehicle.mass_kg``, ``vehicle.gravity_mps2``).
+
+    u brakes the wheels of one side; at rest they carry half the weight, and a tyre's force is at
+    most mu times its load. In the turn the law brakes the outer wheels (u = K a_y > 0 brakes the
+    right wheels in a left turn), which the lateral load transfer loads more, up to (1 + |LTR|) / 2
+    of the weight; but they also carry most of the cornering force, and the friction ellipse
+    leaves them ``mu F_z sqrt(1 - (a_y / (mu g))^2)`` for braking (with the lateral force shared
+    in proportion to load): 0.45 .. 0.6 m g at a_y = 0.8 g, |LTR| = 0.5 .. 1, mu = 1. So mu m g / 2
+    is the round figure of the braked side's capacity in a hard turn, within some 20 % either
+    way, not a strict bound (docs/spec.md). Used for warnings only, never in the design.
+    """
+    v = spec.vehicle
+    return float(v.tyre_road_friction) * float(v.mass_kg) * float(v.gravity_mps2) / 2.0
+
+
+def _peak_brake_forces(ev: _Evaluator, idx: np.ndarray, gains: np.ndarray, binding: np.ndarray) -> np.ndarray:
+    """Peak |u| (N) of scenario ``binding[j]`` of point ``idx[j]`` at gain ``gains[j]``: the largest
+    |u| at the step ends of its numpy reference run (``sim.trace_reference``, the same RK4,
+    switching law and saturation as the kernel, which reports no brake force). A zero gain brakes
+    with 0 and is not run. Some 0.3 ms per step for a chunk of up to _TRACE_CHUNK scenarios."""
+    out = np.zeros(len(idx))
+    run = np.nonzero(np.asarray(gains) != 0.0)[0]
+    for a in range(0, len(run), _TRACE_CHUNK):
+        js = run[a:a + _TRACE_CHUNK]
+        b = np.asarray(binding)[js]
+        batch = Batch(plant=np.asarray(idx)[js], steering=ev.input_of[b], speed_mps=ev.speeds[b],
+                      gain=np.asarray(gains, dtype=float)[js])
+        tr = trace_reference(ev.plants, ev.inputs, batch, settings=ev.settings)
+        out[js] = np.max(np.abs(tr.u_n), axis=1)
+    return out
+
+
+def _rk4_worst(veh: VehicleParams, points, speeds, gain: float, dt: float) -> float:
+    """The largest |lambda| dt of the always-active loop at ``gain`` over ``points`` x ``speeds``."""
+    return max(float(np.max(np.abs(np.linalg.eigvals(closed_loop(veh, pt.params, v, gain)[0])))) * dt
+               for pt in points for v in speeds)
+
+
+@dataclass(frozen=True)
+class _Candidate:
+    """One remedy to simulate: at grid positions ``points``, the design set with ``settings``, only
+    ``scenarios`` (None: all), speeds times ``speed_scale``, at ``gain_top``; ``gain_lo`` is a gain
+    known to fail (0: none known)."""
+
+    change: str
+    points: np.ndarray
+    settings: LoopSettings
+    scenarios: np.ndarray | None
+    speed_scale: float
+    gain_lo: float
+    gain_top: float
+
+    def run(self, ev: _Evaluator, idx: np.ndarray, gains: np.ndarray, *, stop: bool) -> _Evaluation:
+        return ev.run(idx, gains, stop=stop, settings=self.settings, scenarios=self.scenarios,
+                      speed_scale=self.speed_scale, finite=False)
+
+
+def _verdict(peak: float, holds: bool, before: float, limit: float) -> str:
+    if holds:
+        return "holds"
+    if peak > before + 1e-4:
+        return "worse"
+    return "helps, not enough" if before - peak >= _HELPS * (before - limit) else "does not help"
+
+
+def _ranked(remedies: list[Remedy]) -> tuple[Remedy, ...]:
+    """Best first: by the peak reached, to the 4 decimals printed (a tie keeps the candidates'
+    order, so that noise in the last bits cannot reorder the message)."""
+    return tuple(sorted(remedies, key=lambda r: round(r.peak_ltr, 4)))
+
+
+def _remedies(spec, veh: VehicleParams, points, ev: _Evaluator, infeasible: list[int], top: _Evaluation, certs,
+              peak_u: np.ndarray, measure) -> tuple[dict[int, tuple[Remedy, ...]], tuple[str, ...]]:
+    """Ranked remedies of every infeasible point (by position), and notes on the remedies that
+    could not be evaluated.
+
+    Simulation criterion: each candidate change is simulated once on the design set of every
+    infeasible point it applies to, at the top of its bracket (one batched kernel call of those
+    points' scenarios), and where it holds the smallest gain that holds is bisected as in
+    ``_tune`` (at most log2(bracket / tolerance) calls of those points). The candidates: a 4 x
+    larger ``gain_max`` (2 x, if the RK4 step cannot integrate 4 x); the activation law on
+    earlier (the threshold halved, and 0; for ``roll_ltr`` the on level halved, and the minimum
+    on-time doubled, at least 0.5 s); the brake limit raised to ``brake_capacity_n`` (removed,
+    if it is already above) at points where it binds at ``gain_max``; the design speeds 10 %
+    lower; the design set without the binding maneuver (with more than one maneuver). About a
+    dozen calls of a few points' scenarios in all, whatever the grid: seconds at most.
+
+    Certified criterion: the bound at 4 x ``gain_max``, the steering limit that brings the bound
+    to the limit (it is proportional to it) and the simulated criterion's peak at ``gain_max``.
+    """
+    d = spec.design
+    gmax = float(d.bisection.gain_max)
+    limit = design_limit(spec)
+    bad = np.array(infeasible, dtype=np.int64)
+    speeds = tuple(float(v) for v in d.speeds_mps)
+    if measure is not None:
+        return _certified_remedies(spec, veh, points, bad, top, certs, speeds, limit), ()
+    base = ev.settings
+    pts = [points[i] for i in bad]
+    dt = float(d.time_step_s)
+    cands: list[_Candidate] = []
+    notes: list[str] = []
+    for f in _GAIN_FACTORS:
+        if _rk4_worst(veh, pts, speeds, f * gmax, dt) <= _RK4_STABLE:
+            cands.append(_Candidate(f"raise design.bisection.gain_max to {f * gmax:g}", bad, base, None, 1.0,
+                                    gmax, f * gmax))
+            break
+    else:
+        notes.append(f"raising design.bisection.gain_max to {_GAIN_FACTORS[-1] * gmax:g} needs a smaller "
+                     f"design.time_step_s (|lambda| dt > {_RK4_STABLE} there: RK4 would not integrate it)")
+    act = spec.controller.activation
+    if act.law == "accel_threshold":
+        thr = base.activation_threshold_mps2
+        if thr > 0:
+            for new, what in ((0.5 * thr, ""), (0.0, ": always active")):
+                cands.append(_Candidate(f"lower controller.activation_threshold_mps2 to {new:g} (now {thr:g} "
+                                        f"m/s^2{what})", bad,
+                                        dataclasses.replace(base, activation_threshold_mps2=new), None, 1.0, 0.0,
+                                        gmax))
+    else:
+        on, off = base.ltr_on_level, base.ltr_off_level
+        new_on = 0.5 * on
+        new_off = min(off, new_on)
+        also = f", off_level to {new_off:g} (now {off:g})" if new_off != off else ""
+        cands.append(_Candidate(f"lower controller.activation.on_level to {new_on:g} (now {on:g}){also}", bad,
+                                dataclasses.replace(base, ltr_on_level=new_on, ltr_off_level=new_off), None, 1.0,
+                                0.0, gmax))
+        mot = base.min_on_time_s
+        new_mot = max(2.0 * mot, 0.5)
+        cands.append(_Candidate(f"raise controller.activation.min_on_time_s to {new_mot:g} s (now {mot:g} s)", bad,
+                                dataclasses.replace(base, min_on_time_s=new_mot), None, 1.0, 0.0, gmax))
+    lim = spec.controller.max_brake_force_n
+    if lim is not None:
+        binds = bad[peak_u[bad] >= float(lim) * (1.0 - 1e-9)]
+        cap = brake_capacity_n(spec)
+        if binds.size and lim < math.floor(cap):
+            cands.append(_Candidate(f"raise controller.max_brake_force_n to {math.floor(cap):g} N, F_max = mu m g / 2 "
+                                    f"(now {lim:g} N)", binds,
+                                    dataclasses.replace(base, max_brake_force_n=float(math.floor(cap))), None, 1.0,
+                                    0.0, gmax))
+        elif binds.size:
+            cands.append(_Candidate(f"remove controller.max_brake_force_n (now {lim:g} N, at or above F_max = "
+                                    f"mu m g / 2 = {cap:.0f} N: more than the tyres can give)", binds,
+                                    dataclasses.replace(base, max_brake_force_n=math.inf), None, 1.0, 0.0, gmax))
+    slow = [_SPEED_FACTOR * v for v in speeds]
+    if all(v > MIN_SPEED_MPS for v in slow) and _rk4_worst(veh, pts, slow, gmax, dt) <= _RK4_STABLE:
+        cands.append(_Candidate(
+            f"lower design.speeds_mps (and limits.max_speed_mps) by {100 * (1 - _SPEED_FACTOR):.0f} % "
+            f"({', '.join(f'{v:g}' for v in speeds)} -> {', '.join(f'{v:.4g}' for v in slow)} m/s)",
+            bad, base, None, _SPEED_FACTOR, 0.0, gmax))
+    names = list(dict.fromkeys(d.maneuvers))
+    if len(names) > 1:
+        for name in names:
+            at = bad[np.array([ev.scenarios[int(top.binding[i])].maneuver == name for i in bad])]
+            if at.size:
+                keep = np.array([j for j, sc in enumerate(ev.scenarios) if sc.maneuver != name], dtype=np.int64)
+                cands.append(_Candidate(f"drop '{name}' from design.maneuvers", at, base, keep, 1.0, 0.0, gmax))
+
+    found: dict[int, list[Remedy]] = {int(i): [] for i in bad}
+    for c in cands:
+        e = c.run(ev, c.points, np.full(len(c.points), c.gain_top), stop=False)
+        hold_gain = np.full(len(c.points), math.nan)
+        ok = np.nonzero(e.holds)[0]
+        if ok.size:
+            hold_gain[ok] = _smallest_holding_gain(ev, c, c.points[ok], float(d.bisection.tolerance))
+        for j, i in enumerate(c.points):
+            peak, holds = float(e.worst[j]), bool(e.holds[j])
+            found[int(i)].append(Remedy(c.change, c.gain_top, peak, holds, float(hold_gain[j]),
+                                        _verdict(peak, holds, float(top.worst[i]), limit)))
+    return {i: _ranked(r) for i, r in found.items()}, tuple(notes)
+
+
+def _smallest_holding_gain(ev: _Evaluator, c: _Candidate, idx: np.ndarray, tol: float) -> np.ndarray:
+    """The bisection of ``_tune`` for candidate ``c`` at points ``idx``, which hold at
+    ``c.gain_top``: the smallest gain in [``c.gain_lo``, ``c.gain_top``] that holds, to ``tol``
+    (K = 0 first when nothing is known to fail), all points together."""
+    n = len(idx)
+    lo = np.full(n, c.gain_lo)
+    hi = np.full(n, c.gain_top)
+    if c.gain_lo == 0.0:
+        hi = np.where(c.run(ev, idx, np.zeros(n), stop=True).holds, 0.0, hi)
+    for _ in range(MAX_BISECTION_STEPS):
+        act = np.nonzero((hi - lo > tol) & (0.5 * (lo + hi) > lo) & (0.5 * (lo + hi) < hi))[0]
+        if act.size == 0:
+            break
+        mid = 0.5 * (lo[act] + hi[act])
+        holds = c.run(ev, idx[act], mid, stop=True).holds
+        hi[act] = np.where(holds, mid, hi[act])
+        lo[act] = np.where(holds, lo[act], mid)
+    return hi
+
+
+def _certified_remedies(spec, veh: VehicleParams, points, bad: np.ndarray, top: _Evaluation, certs, speeds,
+                        limit: float) -> dict[int, tuple[Remedy, ...]]:
+    """The certified criterion's remedies (``_remedies``): closed forms, a few L1 norms per point."""
+    gmax = float(spec.design.bisection.gain_max)
+    deg = float(spec.limits.max_steering_wheel_angle_deg)
+    delta_max = math.radians(deg) / spec.vehicle.steering_ratio
+    out = {}
+    for i in bad:
+        before = float(certs[i][0])
+        rems = []
+
+        def add(change: str, gain: float, peak: float) -> None:
+            holds = peak <= limit
+            rems.append(Remedy(change, gain, peak, holds, gain if holds else math.nan,
+                               _verdict(peak, holds, before, limit)))
+
+        big = _GAIN_FACTORS[0] * gmax
+        try:
+            add(f"raise design.bisection.gain_max to {big:g}", big,
+                certified_peak_ltr(veh, points[i].params, big, speeds, delta_max)[0])
+        except L1HorizonError:
+            pass  # the loop at the larger gain is too slow to integrate: no number to give
+        if math.isfinite(before) and before > 0:
+            new = math.floor(10.0 * deg * limit / before) / 10.0  # 0.1 deg steps, at or below the limit
+            if new > 0:
+                add(f"lower limits.max_steering_wheel_angle_deg to {new:g} deg (now {deg:g}; the bound is "
+                    "proportional to it)", gmax, before * new / deg)
+        add("design.criterion: simulation (the design set simulated, threshold and speed law included, instead "
+            "of the always-active bound)", gmax, float(top.worst[i]))
+        out[int(i)] = _ranked(rems)
+    return out
+
+
+def _infeasible_lines(spec, pt: GridPoint, samples, ev: _Evaluator, top: _Evaluation, i: int, cert, measure,
+                      peak_u: float, remedies: tuple[Remedy, ...], notes: tuple[str, ...]) -> list[str]:
+    """The message of an infeasible point, one line per item: what fails, where it binds, the
+    remedies ranked (``_remedies``), what was not simulated."""
     d = spec.design
     gmax = d.bisection.gain_max
     limit = design_limit(spec)
     full = [(v, k) for k, v, _, c in samples if c]
     best, k_best = min(full)
     sc = ev.scenarios[int(top.binding[i])]
-    thr = spec.controller.activation_threshold_mps2
     if measure is None:
-        head = (f"no gain up to design.bisection.gain_max = {gmax:g} N/(m/s^2) keeps the simulated peak |LTR_d| "
-                f"<= {limit:g} at {pt.label}: the best peak reached is {best:.4f} (at K = {k_best:g}); at "
-                f"K = {gmax:g} the binding scenario is {_scenario_text(sc)}, peak {top.worst[i]:.4f} at "
-                f"t = {top.t_peak[i]:.3f} s.")
+        lines = [f"no gain up to design.bisection.gain_max = {gmax:g} N/(m/s^2) keeps the simulated peak |LTR_d| "
+                 f"<= {limit:g} at {pt.label}:",
+                 f"  the best peak reached is {best:.4f} (at K = {k_best:g}); at K = {gmax:g} the binding scenario "
+                 f"is {_scenario_text(sc)}, peak {top.worst[i]:.4f} at t = {top.t_peak[i]:.3f} s"]
+        lim = spec.controller.max_brake_force_n
+        if lim is not None and peak_u >= float(lim) * (1.0 - 1e-9):
+            lines.append(f"  the brake limit binds there: |u| reaches controller.max_brake_force_n = {lim:g} N, "
+                         "so a larger gain brakes no harder")
+        how = "simulated on this point's design set"
     else:
-        head = (f"no gain up to design.bisection.gain_max = {gmax:g} N/(m/s^2) keeps the certified peak |LTR_d| "
-                f"<= {limit:g} at {pt.label}: at K = {gmax:g} the always-active loop reaches {cert[0]:.4f} at "
-                f"{cert[1]:g} m/s.")
-    act = spec.controller.activation
-    lever = (f"lower controller.activation_threshold_mps2 (now {thr:g} m/s^2: the controller is off while |a_y| "
-             f"is below it, e.g. mid-reversal)" if act.law == "accel_threshold" else
-             f"lower controller.activation.on_level (now {act.on_level:g}: the controller is off until the "
-             f"estimated |LTR| reaches it) or raise controller.activation.min_on_time_s")
-    return (head + f" To change: raise design.bisection.gain_max; {lever}; lower "
-            f"limits.max_speed_mps / design.speeds_mps or limits.max_steering_wheel_angle_deg / "
-            f"design.steering_fractions; or drop '{sc.maneuver}' from design.maneuvers.")
+        lines = [f"no gain up to design.bisection.gain_max = {gmax:g} N/(m/s^2) keeps the certified peak |LTR_d| "
+                 f"<= {limit:g} at {pt.label}:",
+                 f"  at K = {gmax:g} the always-active loop reaches {cert[0]:.4f} at {cert[1]:g} m/s"]
+        how = "the certified bound"
+    if remedies:
+        lines.append(f"  remedies, ranked by the peak |LTR_d| they reach ({how}):")
+        for n, r in enumerate(remedies, 1):
+            peak = f"{r.peak_ltr:.4f}" if math.isfinite(r.peak_ltr) else "inf"
+            tail = (f"; holds from K = {r.hold_gain:.1f}" if r.holds and math.isfinite(r.hold_gain)
+                    and measure is None else f" ({r.verdict})")
+            lines.append(f"    {n}. {r.change}: peak {peak} at K = {r.gain:g}{tail}")
+        if not any(r.holds for r in remedies):
+            lines.append("  none of them holds alone: combine them, or relax the design set")
+    lines += [f"  {note}" for note in notes]
+    if measure is None:
+        lines.append("  not simulated: lower limits.max_steering_wheel_angle_deg or design.steering_fractions")
+    return lines

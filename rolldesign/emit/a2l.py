@@ -51,6 +51,7 @@ class _Conv:
 _CONVS = (
     _Conv("gain", "N/(m/s^2)", "%10.4", "brake force per lateral acceleration"),
     _Conv("mps2", "m/s^2", "%8.4", "acceleration"),
+    _Conv("rad", "rad", "%8.5", "angle"),
     _Conv("m", "m", "%8.4", "length"),
     _Conv("s", "s", "%10.6", "time"),
     _Conv("per_s", "1/s", "%10.6", "rate"),
@@ -147,7 +148,7 @@ def _text(s: str) -> str:
 # --------------------------------------------------------------------------- the objects
 # Where the reference runtime (runtime/rolldesign_runtime.h) stores each #define: a member of the
 # config the caller builds with RD_CONFIG / RD_SLIDING_CONFIG. (Not stored: MMST_LAMBDA_PER_S,
-# LTR_LIMIT, MAX_BRAKE_FORCE_N.)
+# LTR_LIMIT.)
 _RUNTIME_MEMBER = {
     "SAMPLE_TIME_S": "rd_config.sample_time_s",
     "MMST_ALPHA": "rd_config.alpha",
@@ -158,6 +159,9 @@ _RUNTIME_MEMBER = {
     "MMST_HYSTERESIS": "rd_config.hysteresis",
     "MMST_MIN_DWELL_SAMPLES": "rd_config.min_dwell_samples",
     "INITIAL_MODEL": "rd_config.initial_model",
+    "PLAUSIBLE_MAX_ABS_AY_MPS2": "rd_config.plausible_max_abs_ay_mps2",
+    "PLAUSIBLE_MAX_ABS_ROLL_RAD": "rd_config.plausible_max_abs_roll_rad",
+    "MAX_BRAKE_FORCE_N": "rd_config.max_brake_force_n",
     "ACTIVATION_THRESHOLD_MPS2": "rd_config.activation_threshold_mps2",
     "LTR_ON_LEVEL": "rd_config.ltr_on_level",
     "LTR_OFF_LEVEL": "rd_config.ltr_off_level",
@@ -222,6 +226,10 @@ def _objects(d: Design, nm: Naming) -> list[_Obj]:
         define("MMST_MIN_DWELL_SAMPLES", "samples a model is held at least before the next switch", "ulong",
                "samples", 0, C_COUNT_MAX, est),
         define("INITIAL_MODEL", "model selected before any excitation", "ulong", "count", 0, n - 1, est),
+        define("PLAUSIBLE_MAX_ABS_AY_MPS2", "plausibility gate: a sample with |a_y| above this is rejected", "real",
+               "mps2", 0.0, fmax, est),
+        define("PLAUSIBLE_MAX_ABS_ROLL_RAD", "plausibility gate: a sample with |phi| above this is rejected",
+               "real", "rad", 0.0, fmax, est),
         block("bank_ad", "discrete state matrix Ad of each model, row-major 2x2 {a11 (-), a12 (s), a21 (1/s), "
               "a22 (-)}, zero-order hold at Ts", "matrix", -fmax, fmax, est, (n, 4)),
         block("bank_bd", "discrete input matrix Bd of each model {b1 (rad per m/s^2), b2 (rad/s per m/s^2)}, "
@@ -243,8 +251,8 @@ def _objects(d: Design, nm: Naming) -> list[_Obj]:
     objs.append(define("LTR_LIMIT", "the |LTR| limit the design holds", "real", "ratio", 0.0, 1.0, "limits",
                        read_only=True))
     if s.controller.max_brake_force_n is not None:
-        objs.append(define("MAX_BRAKE_FORCE_N", "actuator limit |u| the design assumed", "real", "n", 0.0, fmax,
-                           "limits", read_only=True))
+        objs.append(define("MAX_BRAKE_FORCE_N", "actuator limit |u| the design assumed (the runtime clips to it)",
+                           "real", "n", 0.0, fmax, "limits", read_only=True))
 
     # ---- proportional gains and the constants of the activation law the design runs
     if d.gains is not None:

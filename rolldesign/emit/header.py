@@ -20,6 +20,11 @@ from rolldesign.emit.cformat import Naming, c_comment_text, c_count, c_float, c_
 from rolldesign.emit.jsonout import gain_sign_factor
 
 
+# The largest finite value of each table type (FLT_MAX, DBL_MAX): the brake limit of a header
+# without one.
+_LARGEST_FINITE = {"float": 3.4028234663852886e38, "double": 1.7976931348623157e308}
+
+
 @functools.lru_cache(maxsize=1)
 def _env() -> jinja2.Environment:
     env = jinja2.Environment(
@@ -62,6 +67,8 @@ def _bank_context(d: Design, nm: Naming, scalar: str) -> dict:
         "tie_tolerance": c_float(b.tie_tolerance, scalar),
         "hysteresis": c_float(b.hysteresis, scalar),
         "min_dwell_samples": c_count(b.min_dwell_samples),
+        "plausible_ay": c_float(b.max_abs_ay_mps2, scalar),
+        "plausible_roll": c_float(b.max_abs_roll_rad, scalar),
     }
 
 
@@ -127,6 +134,8 @@ def build_context(d: Design) -> dict:
         "n_c": len({p.params.c for p in d.points}),
         "ltr_limit": c_float(s.limits.ltr_limit, scalar),
         "max_brake_force": None if s.controller.max_brake_force_n is None else c_float(s.controller.max_brake_force_n, scalar),
+        # No limit: the largest finite value of the table type (FLT_MAX, DBL_MAX), exact as a literal.
+        "max_brake_force_unlimited": c_float(_LARGEST_FINITE[scalar], scalar),
         "bank": _bank_context(d, nm, scalar),
         "gains": _gains_context(d, nm, scalar),
         "sliding": None,

@@ -6,6 +6,7 @@ Sorted keys, 2-space indent, shortest round-trip floats (Python's repr), finite 
 
 from __future__ import annotations
 
+import decimal
 import json
 import math
 from typing import Any
@@ -28,6 +29,18 @@ def _num(x: float) -> float:
     if not math.isfinite(x):
         raise ValueError(f"non-finite number {x!r} in an artifact")
     return x
+
+
+def _sample_time(t: float, dt: float) -> float:
+    """A sampled time ``k dt`` (s) as the decimal number it is: ``round(t / dt) dt`` rounded to
+    the decimal places of ``dt`` as written (``0.001`` has 3), so ``3006 x 0.001`` is written
+    ``3.006``, not the product's binary rounding ``3.0060000000000002``. Exact: with ``dt`` a
+    decimal of p places, every ``k dt`` is a decimal of p places, and rounding the float product
+    to p places gives the double nearest to it. (Noise class ``time`` in emit/noise.py: one step.)"""
+    t, dt = _num(t), _num(dt)
+    exponent = decimal.Decimal(repr(dt)).as_tuple().exponent
+    places = max(0, -exponent) if isinstance(exponent, int) else 0
+    return _num(round(round(t / dt) * dt, places))
 
 
 def _mat(a: np.ndarray) -> list:
@@ -107,6 +120,14 @@ def _estimator(d: Design) -> dict[str, Any]:
         "tie_tolerance": _num(b.tie_tolerance),
         "hysteresis": _num(b.hysteresis),
         "min_dwell_samples": int(b.min_dwell_samples),
+        "plausible": {
+            "rule": ("a sample with |a_y| > max_abs_ay_mps2 or |phi| > max_abs_roll_rad, or not finite, is rejected: "
+                     "no state update, brake force 0"),
+            "max_abs_ay_mps2": _num(b.max_abs_ay_mps2),
+            "max_abs_roll_rad": _num(b.max_abs_roll_rad),
+        },
+        "renormalisation": ("I[n] = decay (I[n-1] - min_j I_j[n-1]) + Ts |e[n]|^p: a common shift of every cost, "
+                            "which changes no switching decision"),
         "models": [
             {
                 "index": m.point.index,
@@ -138,6 +159,7 @@ def _verified_point(d: Design, index: int) -> dict[str, Any] | None:
                    "search": {"starts": list(c.starts), "evaluations": c.evaluations, "seed": c.seed}}
                   for c in point.cases],
         "corpus_sha256": rec.corpus_sha256,
+        "design_fingerprint": rec.design_fingerprint,
         "spec_sha256": rec.spec_sha256,
         "is": "a lower bound of the worst case over the steering limits (an adversarial search, not a certificate)",
     }
@@ -167,14 +189,17 @@ def _gains(d: Design) -> dict[str, Any]:
                     "maneuver": e.binding.maneuver,
                     "steering_fraction": _num(e.binding.fraction),
                     "speed_mps": _num(e.binding.speed_mps),
-                    "t_peak_s": _num(e.t_peak_s),
+                    "t_peak_s": _sample_time(e.t_peak_s, d.spec.design.time_step_s),
                 },
                 "bisection_steps": int(e.bisection_steps),
+                # the binding scenario's peak |u| at the gain, N (null: an entry built without it)
+                "peak_brake_force_n": _num(e.peak_brake_force_n) if math.isfinite(e.peak_brake_force_n) else None,
                 "verification": _verified_point(d, e.point.index),
             }
         )
     act = d.spec.controller.activation
     roll = act.law == "roll_ltr"
+    from rolldesign.design.gains import brake_capacity_n
     from rolldesign.sim.controllers import ltr_weight_n
 
     activation: dict[str, Any] = {"law": act.law}
@@ -196,6 +221,8 @@ def _gains(d: Design) -> dict[str, Any]:
         "ltr_limit": _num(d.spec.limits.ltr_limit),
         "ltr_margin": _num(d.spec.design.ltr_margin),
         "max_brake_force_n": None if d.spec.controller.max_brake_force_n is None else _num(d.spec.controller.max_brake_force_n),
+        # F_max = mu m g / 2, what the tyres of one side can give (design.gains.brake_capacity_n)
+        "brake_capacity_n": _num(brake_capacity_n(d.spec)),
         "peak_ltr_certified_null_means": "the always-active linear loop is unstable at some design speed",
         "warnings": list(g.warnings),
         "entries": entries,

@@ -21,8 +21,9 @@ the computation (docs/golden.md has the table with the measurements behind it):
     ``gain_method: pole_placement``). ``LINEAR_ALGEBRA_RTOL`` relative to the array's largest
     element: condition numbers up to about 1e4 (the design rejects placements worse than 1e-6).
 ``simulation``
-    A peak |LTR_d| of an RK4 run of N steps: rounding accumulates at most linearly in the steps
-    of a stable recursion, so N eps relative (measured: at most 10 eps at N = 10 000).
+    A peak |LTR_d| (or a peak brake force |u|) of an RK4 run of N steps: rounding accumulates at
+    most linearly in the steps of a stable recursion, so N eps relative (measured: at most 10 eps
+    at N = 10 000).
 ``certified``
     The L1 bound of ``gains.l1_norm``, accurate to its ``rel_tol`` (1e-9) by construction: a
     change of the sampled horizon (a decision on a noisy tail estimate) may move it by that.
@@ -134,15 +135,17 @@ def _rules(pairs) -> tuple[tuple[re.Pattern, str], ...]:
 _JSON_RULES = _rules([
     (r"vehicle\..*|grid\..*", "exact"),
     (r"estimator\.(alpha|beta|sample_time_s|forgetting_factor_per_s)", "exact"),
+    (r"estimator\.plausible\.(max_abs_ay_mps2|max_abs_roll_rad)", "exact"),
     (r"estimator\.models\[\]\.(cg_height_m|roll_stiffness_nm_per_rad|roll_damping_nms_per_rad)", "exact"),
     (r"estimator\.(decay_per_sample|tie_tolerance|hysteresis)", "closed_form"),
     (r"estimator\.models\[\]\.(a_continuous|b_continuous|ad|bd)(\[\])*", "closed_form"),
     (r"gains\.(activation_threshold_mps2|ltr_limit|ltr_margin|max_brake_force_n)", "exact"),
     (r"gains\.activation\.(on_level|off_level|min_on_time_s)", "exact"),
     (r"gains\.activation\.ltr_mgt_n", "closed_form"),
+    (r"gains\.brake_capacity_n", "closed_form"),  # mu m g / 2
     (r"gains\.entries\[\]\.(cg_height_m|roll_stiffness_nm_per_rad|roll_damping_nms_per_rad)", "exact"),
     (r"gains\.entries\[\]\.(gain|gain_physical)", "bisection"),
-    (r"gains\.entries\[\]\.(peak_ltr_simulation|peak_ltr_uncontrolled)", "simulation"),
+    (r"gains\.entries\[\]\.(peak_ltr_simulation|peak_ltr_uncontrolled|peak_brake_force_n)", "simulation"),
     (r"gains\.entries\[\]\.peak_ltr_certified", "certified"),
     (r"gains\.entries\[\]\.peak_ltr_certified_speed_mps", "exact"),
     (r"gains\.entries\[\]\.binding_scenario\.(steering_fraction|speed_mps)", "exact"),
@@ -164,6 +167,7 @@ _JSON_RULES = _rules([
 # Header symbols (prefix removed, lower-cased) -> class.
 _HEADER_RULES = _rules([
     (r"ltr_limit|max_brake_force_n|sample_time_s|mmst_(alpha|beta|lambda_per_s)", "exact"),
+    (r"plausible_max_abs_(ay_mps2|roll_rad)", "exact"),
     (r"mmst_(decay|tie_tolerance|hysteresis)", "closed_form"),
     (r"bank_(ad|bd)", "closed_form"),
     (r"bank_(cg_height_m|roll_stiffness|roll_damping)", "exact"),
@@ -191,6 +195,7 @@ _A2L_RULES = _rules([
     (r"characteristic\.bank_(ad|bd|cg_height_m|roll_stiffness|roll_damping)", "exact"),
     # #define constants: the ranges rd_init accepts (0 .. 1 for the decay and the LTR levels)
     (r"characteristic\.(sample_time_s|mmst_\w+|initial_model|ltr_limit|max_brake_force_n)", "exact"),
+    (r"characteristic\.plausible_max_abs_(ay_mps2|roll_rad)", "exact"),
     (r"characteristic\.(activation_threshold_mps2|ltr_(on|off)_level|min_on_samples|ltr_mgt_n)", "exact"),
     # sliding mode: the design speeds' ends, or the table type's range
     (r"characteristic\.sm_\w+", "exact"),

@@ -25,6 +25,12 @@ The laws, with a_m the measured a_y and sigma the estimator's selected model:
   worst case CG height"). The estimator runs as an observer.
 - ``adaptive``: u = K_sigma a_m while |a_m| > a_thr (MMST paper eq. (11), (13), Fig. 3).
 
+Faults, as firmware handles them (``rd_step``): a sample the estimator's plausibility gate rejects
+(``estimator.plausible``: |a_y| or |phi| out of range, or not finite) leaves the bank and the
+roll_ltr law as they were and commands u = 0 for that sample, whatever the controller. The
+proportional laws' command is clipped to ``controller.max_brake_force_n`` as the runtime clips it
+(``closedloop.simulate`` saturates the actuator again, which then changes nothing).
+
 With ``controller.activation.law: roll_ltr`` the robust and adaptive laws are on while the
 ``RollLtrActivation`` state is on instead of while |a_m| > a_thr (docs/firmware.md). Its input is
 the LTR estimated from the roll state, eq. (6) with the model's k and c:
@@ -49,7 +55,7 @@ from typing import Literal
 import numpy as np
 
 from rolldesign.errors import SpecError
-from rolldesign.design.estimator import BankRunner
+from rolldesign.design.estimator import BankRunner, SampleStatus
 from rolldesign.spec.grid import GridPoint, grid_axes, worst_case_index
 from rolldesign.model.vehicle import RollParams
 
@@ -153,6 +159,13 @@ def nearest_grid_index(spec, truth: RollParams) -> int:
         return int(np.argmin([abs(a - v) for a in axis]))  # argmin returns the first of a tie
 
     return (near(hs, truth.h) * len(ks) + near(ks, truth.k)) * len(cs) + near(cs, truth.c)
+
+
+def clip_brake_force(u, limit):
+    """The actuator limit as the runtime and the design's simulation apply it (``rd_step``,
+    ``kernel.py``): ``limit`` if u > limit, ``-limit`` if u < -limit, else u (no arithmetic: the
+    result is one of the three, in their type)."""
+    return limit if u > limit else (-limit if u < -limit else u)
 
 
 def ltr_weight_n(veh) -> float:
@@ -267,6 +280,8 @@ class SampledController:
         self._table = None
         if choice.kind == "sliding":
             self._table = design.sliding.scheduled if choice.sliding_table == "scheduled" else design.sliding.robust
+        lim = spec.controller.max_brake_force_n
+        self._limit = math.inf if lim is None else float(lim)  # controller.max_brake_force_n, as the runtime clips
         self._fixed_index = worst_case_index(spec)
         self._robust_index = robust_gain(design.gains)[1] if design.gains is not None else self._fixed_index
         self._calls = 0
@@ -293,14 +308,14 @@ class SampledController:
             if kind == "none" or not on:
                 return 0.0
             k = self._robust_gain if kind == "robust" else float(self._gains[sel])
-            return k * a_m
+            return clip_brake_force(k * a_m, self._limit)
         if kind == "none":
             return 0.0
         if kind in ("robust", "adaptive"):
             if not abs(a_m) > self.threshold:  # eq. (13): off while |a_y| <= threshold
                 return 0.0
             k = self._robust_gain if kind == "robust" else float(self._gains[sel])
-            return k * a_m
+            return clip_brake_force(k * a_m, self._limit)
         from rolldesign.design.slidingmode import sliding_mode_command, surface_at
 
         idx = sel if self.choice.sliding_model == "estimated" else self._fixed_index
@@ -312,7 +327,10 @@ class SampledController:
             self._ay_m, self._phi_m = self._measure(a_y, float(x[3]))
             phi_dot_prior = self.runner.x[:, 1].copy()  # x_j[1] predicted from the samples before this one
             sel = self.runner.step(self._ay_m, self._phi_m)
-            self._u = self._law(x, v, self._ay_m, sel, phi_dot_prior)
+            if self.runner.status == SampleStatus.OK:
+                self._u = self._law(x, v, self._ay_m, sel, phi_dot_prior)
+            else:  # rejected by the plausibility gate: no update, no braking (rd_step)
+                self._u, self._ltr_hat = 0.0, math.nan
         self._calls += 1
         self.ay_measured.append(self._ay_m)
         self.phi_measured.append(self._phi_m)
@@ -322,10 +340,88 @@ class SampledController:
         return self._u
 
 
+@dataclass(frozen=True)
+class FirmwareOutput:
+    """What ``rd_step`` returns and writes for one sample (``FirmwareController.step``).
+
+    status : SampleStatus (the ``rd_status``: 0 RD_OK, 5 RD_ERR_INPUT, 7 RD_ERR_IMPLAUSIBLE)
+    selected : int, the model in force; brake_force_n : N (0 on a rejected sample);
+    active, switched : bool; ltr_estimate : roll_ltr's eq. (6) estimate (0 for the threshold law
+    and on a rejected sample). Numbers in the controller's ``dtype``.
+    """
+
+    status: SampleStatus
+    selected: int
+    brake_force_n: float
+    active: bool
+    switched: bool
+    ltr_estimate: float
+
+
+class FirmwareController:
+    """``rd_step`` of runtime/rolldesign_runtime.c in numpy, one sample at a time: the reference
+    the C runtime is tested against bit for bit (``dtype=np.float32`` with the header's float
+    tables), and the firmware's loop on the design's own numbers (``np.float64``). Mutable: it is
+    the firmware's state.
+
+    Per sample: the plausibility gate and the bank (``BankRunner``: errors (8), costs (9)
+    renormalised, switching (10), the models' advance), then the activation law of the spec
+    (threshold, eq. (13), or ``RollLtrActivation`` on the selected model's roll rate before the
+    advance), then u = clip(GAIN_SIGN * gain[sel] * a_y, MAX_BRAKE_FORCE_N). A rejected sample
+    changes nothing but ``runner.rejected`` and commands 0.
+
+    Parameters
+    ----------
+    design : design.Design
+        With gains (``design.gains``); the header's numbers are these rounded to ``dtype``.
+    dtype : numpy float type
+    """
+
+    def __init__(self, design, *, dtype=np.float64):
+        if design.gains is None:
+            raise SpecError("the firmware controller needs the gain table: the spec has no `design` section")
+        spec = design.spec
+        self.dtype = dtype
+        self.runner = BankRunner(design.bank, dtype=dtype)
+        sgn = 1.0 if spec.controller.gain_sign == "physical" else -1.0
+        # the header's gain column in the artifacts' sign, times GAIN_SIGN (exact)
+        self._gain = (np.array([sgn * e.gain for e in design.gains.entries], dtype=np.float64).astype(dtype)
+                      * dtype(sgn))
+        self._threshold = dtype(design.gains.activation_threshold_mps2)
+        lim = spec.controller.max_brake_force_n
+        self._limit = np.finfo(dtype).max if lim is None else dtype(lim)  # the header's MAX_BRAKE_FORCE_N
+        act = spec.controller.activation
+        self.activation = None
+        if act.law == "roll_ltr":
+            pts = [m.point.params for m in design.bank.models]
+            self.activation = RollLtrActivation(
+                k=[p.k for p in pts], c=[p.c for p in pts], mgt=ltr_weight_n(design.vehicle),
+                on_level=act.on_level, off_level=act.off_level,
+                min_on=act.min_on_samples(design.bank.sample_time_s), dtype=dtype)
+
+    def step(self, a_y: float, phi: float) -> FirmwareOutput:
+        d = self.dtype
+        zero = d(0.0)
+        before = self.runner.selected
+        phi_dot_prior = self.runner.x[:, 1].copy()
+        sel = self.runner.step(a_y, phi)
+        status = self.runner.status
+        if status != SampleStatus.OK:
+            return FirmwareOutput(status, sel, zero, False, False, zero)
+        ay, ph = d(a_y), d(phi)
+        ltr = zero
+        if self.activation is not None:
+            on, ltr = self.activation.step(sel, ph, phi_dot_prior[sel])
+        else:
+            on = bool(abs(ay) > self._threshold)  # eq. (13), strict
+        u = clip_brake_force(self._gain[sel] * ay, self._limit) if on else zero
+        return FirmwareOutput(status, sel, u, bool(on), sel != before, ltr)
+
+
 def grid_heights(points: tuple[GridPoint, ...]) -> np.ndarray:
     """CG height (m) of every grid point, in grid order: the "CG estimate" of a selected index."""
     return np.array([p.params.h for p in points])
 
 
-__all__ = ["KINDS", "Sensors", "ControllerChoice", "SampledController", "RollLtrActivation", "ltr_weight_n",
-           "robust_gain", "nearest_grid_index", "grid_heights"]
+__all__ = ["KINDS", "Sensors", "ControllerChoice", "SampledController", "RollLtrActivation", "FirmwareController",
+           "FirmwareOutput", "clip_brake_force", "ltr_weight_n", "robust_gain", "nearest_grid_index", "grid_heights"]

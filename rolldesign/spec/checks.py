@@ -168,22 +168,15 @@ def physical_checks(spec: Spec, lines: Mapping[str, int]) -> list[Problem]:
 
 # --------------------------------------------------------------------------- verification record
 def _check_verification(spec: Spec, n_points: int | None, add) -> None:
-    """The ``verification`` record (written by ``rolldesign harden``) must be of this very spec:
-    a record that no longer applies is refused, not shipped as a guarantee."""
+    """The ``verification`` record (written by ``rolldesign harden``) must be consistent with this
+    spec: a record that no longer applies is refused, not shipped as a guarantee."""
     rec = spec.verification
     if rec is None:
         return
     if spec.design is None:
         add("verification", "a verification record needs the design section it verified (there are no gains)")
         return
-    sha = spec_mod.spec_sha256(spec)
-    if rec.spec_sha256 != sha:
-        add("verification.spec_sha256",
-            f"the record is of the spec with sha256 {rec.spec_sha256[:12]}..., this spec's is {sha[:12]}...: "
-            "the spec changed after `rolldesign harden` verified it, so its verified peaks no longer apply. "
-            "To change: run rolldesign harden on the source spec again, or delete the verification section "
-            "(the artifacts then claim no verified peak)")
-        return
+    # (whether the record is of this design's loop is checked where the gains exist: design.compose)
     corpus = spec_mod.corpus_sha256(spec)
     if rec.corpus_sha256 != corpus:
         add("verification.corpus_sha256", f"is {rec.corpus_sha256[:12]}..., the design set's recorded inputs hash to "
@@ -455,6 +448,30 @@ def _check_estimator(spec: Spec, bank: int | None, add) -> None:
     elif init.index is not None:
         add(f"{base}.index", f"only allowed with policy 'index' (policy is {init.policy!r}); remove it or "
                              "set policy: index")
+    _check_plausible(spec, bank, add)
+
+
+def _check_plausible(spec: Spec, bank: int | None, add) -> None:
+    """The plausibility gate must let through every sample the design acts on: a bound below it
+    would reject exactly the samples the controller exists for (with a zero brake force)."""
+    pl = spec.estimator.plausible
+    base = "estimator.plausible"
+    ctl = spec.controller
+    if ctl.activation.law == "accel_threshold" and not pl.max_abs_ay_mps2 > ctl.activation_threshold_mps2:
+        add(f"{base}.max_abs_ay_mps2",
+            f"must be > controller.activation_threshold_mps2 = {_fmt(ctl.activation_threshold_mps2)} (the law acts "
+            f"only above the threshold, and the gate rejects every sample above this bound), got "
+            f"{_fmt(pl.max_abs_ay_mps2)}")
+    if bank is None or pl.max_abs_roll_rad is None:
+        return  # (the grid is reported already; unset, the bound is derived above the angle)
+    k_min = min(axis_values(spec.uncertainty.roll_stiffness_nm_per_rad))
+    phi_lim = spec_mod.roll_at_ltr_limit_rad(spec)
+    if not pl.max_abs_roll_rad > phi_lim:
+        add(f"{base}.max_abs_roll_rad",
+            f"must be > {phi_lim:.6g} rad, the roll angle at which eq. (6) reaches limits.ltr_limit = "
+            f"{_fmt(spec.limits.ltr_limit)} at rest on the softest grid point (ltr_limit m g T / (2 k_min), "
+            f"k_min = {_fmt(k_min)} N m/rad): below it the gate rejects the samples the design brakes on; got "
+            f"{_fmt(pl.max_abs_roll_rad)} (or remove the key: the bound is then derived)")
 
 
 # --------------------------------------------------------------------------- C float range

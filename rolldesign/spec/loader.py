@@ -18,6 +18,8 @@ build a Python object, and aliases are expanded by our own walk, which counts no
 
 from __future__ import annotations
 
+import ast
+import copy
 import dataclasses
 import difflib
 import hashlib
@@ -39,7 +41,7 @@ from pydantic import BaseModel, ValidationError
 from rolldesign.spec import checks
 from rolldesign.spec import recorded
 from rolldesign.errors import Problem, SpecError, clip
-from rolldesign.spec.schema import LOADER_FILLED, Recorded, Spec
+from rolldesign.spec.schema import LOADER_FILLED, Recorded, Spec, spec_sha256
 
 # A spec is a few kB; the cap bounds what we read from a wrong path (a log file, /dev/zero).
 MAX_FILE_BYTES = 1 << 20
@@ -188,6 +190,232 @@ def load_spec_text(text: str | bytes, source_name: str) -> LoadedSpec:
 def init_spec_text() -> str:
     """The fully commented example spec that ``rolldesign init`` writes (``data/init_spec.yaml``)."""
     return resources.files("rolldesign").joinpath("data", "init_spec.yaml").read_text(encoding="utf-8")
+
+
+def with_changes(base: LoadedSpec | Spec, changes: Mapping[str, object]) -> Spec:
+    """``base`` with the values at dotted key paths replaced, validated again as a spec file is:
+    the schema (types, ranges, unknown keys) and the physical checks (k > m g h at every grid
+    point, references between sections, ...). For parameter sweeps: ``spec.model_copy(update=...)``
+    checks nothing.
+
+    Parameters
+    ----------
+    base : LoadedSpec or Spec
+        A loaded (so valid) spec.
+    changes : mapping of str to value
+        Key path (as in the messages: ``vehicle.mass_kg``, ``design.speeds_mps[0]``,
+        ``maneuvers['my.name'].type``) -> new value, in YAML terms: numbers, strings, booleans,
+        None, lists (or tuples) and dicts (a whole section: ``{"design.bisection": {"gain_max":
+        8000.0}}``, unnamed keys taking their defaults). numpy scalars and arrays are taken as
+        the Python numbers and lists they hold. Missing mappings on the way are created. Applied
+        in order.
+
+    Returns
+    -------
+    Spec
+        The changed spec. Its ``verification`` record (``rolldesign harden``) is kept only if the
+        spec hash did not change (the changes changed nothing); otherwise it is dropped, unless
+        ``changes`` sets ``verification`` itself: a changed spec claims no verified peak until
+        it is verified again.
+
+    Raises
+    ------
+    SpecError
+        Every problem of the changed spec, each with its key path (no file and no line: the
+        values are not in a file). Also for a path that does not parse or does not fit the
+        spec's shape, and for a new or changed ``recorded`` maneuver (no file is read here:
+        edit the YAML and load it again).
+    """
+    spec = base.spec if isinstance(base, LoadedSpec) else base
+    if not isinstance(spec, Spec):
+        raise TypeError(f"with_changes needs a LoadedSpec or a Spec, got {type(spec).__name__}")
+    values = _plain_values(spec)
+    recorded_before = copy.deepcopy(_recorded_values(values))
+    problems: list[Problem] = []
+    for path, value in changes.items():
+        problem = _set_path(values, spec, path, _yaml_value(value))
+        if problem is not None:
+            problems.append(problem)
+    if problems:
+        raise SpecError(problems)
+    for name, m in _recorded_values(values).items():
+        if recorded_before.get(name) != m:
+            path = _join("maneuvers", name)
+            raise SpecError([Problem("with_changes reads no file, so it cannot add or change a recorded maneuver; "
+                                     "edit the YAML and load it with load_spec", path=path)])
+        # The full scale follows the steering limit, as the loader fills it in.
+        limits = values.get("limits")
+        if isinstance(limits, dict) and "max_steering_wheel_angle_deg" in limits:
+            m["full_scale_deg"] = limits["max_steering_wheel_angle_deg"]
+    record = spec.verification
+    keep_record = record is not None and not any(_path_head(p) == "verification" for p in changes)
+    if keep_record:
+        values["verification"] = None  # kept below only if it still applies
+    out = _checked(values)
+    if keep_record and spec_sha256(out) == spec_sha256(spec):  # the changes changed nothing
+        values["verification"] = _plain_values(record)
+        out = _checked(values)  # the record's own checks (corpus, limit, points) run again
+    return out
+
+
+def _checked(values: dict) -> Spec:
+    """``values`` through the schema and the physical checks (and the recorded samples against the
+    steering limits), as ``_load_bytes`` does; problems without a file or line."""
+    try:
+        spec = _validate(values, {}, "")
+    except SpecError as exc:
+        raise SpecError([dataclasses.replace(p, file=None, line=None) for p in exc.problems]) from None
+    problems = [dataclasses.replace(p, file=None, line=None) for p in checks.physical_checks(spec, {})]
+    for name, m in spec.maneuvers.items():
+        if isinstance(m, Recorded):
+            n = len(m.t_s)
+            data = recorded.RecordedData(t_s=m.t_s, steering_wheel_deg=m.steering_wheel_deg,
+                                         t_where=((None, None),) * n, angle_where=((None, None),) * n)
+            problems += recorded.limit_problems(data, max_angle_deg=spec.limits.max_steering_wheel_angle_deg,
+                                                max_rate_degps=spec.limits.max_steering_wheel_rate_degps,
+                                                file=m.file, key_path=_join(_join("maneuvers", name), "file"))
+    if problems:
+        raise SpecError(problems)
+    return spec
+
+
+def _plain(v: object) -> object:
+    """A model's values as the YAML builder makes them (dicts by spec key, tuples for sequences):
+    the fields that were set (so that a default stays a default: ``verify.controllers`` not set
+    means "and ``sliding`` when the sliding mode is enabled"), the loader-filled and dump-excluded
+    ones among them, computed fields not."""
+    if isinstance(v, BaseModel):
+        return {(f.alias or name): _plain(getattr(v, name))
+                for name, f in type(v).model_fields.items() if name in v.model_fields_set}
+    if isinstance(v, dict):
+        return {k: _plain(x) for k, x in v.items()}
+    if isinstance(v, (tuple, list)):
+        return tuple(_plain(x) for x in v)
+    return v
+
+
+def _plain_values(model: BaseModel) -> dict:
+    out = _plain(model)
+    assert isinstance(out, dict)
+    return out
+
+
+def _child(obj: object, key: str | int) -> object:
+    """The value at ``key`` of a spec object (a model field by its spec key, a dict or tuple item),
+    None if it has none."""
+    if isinstance(obj, BaseModel):
+        for name, f in type(obj).model_fields.items():
+            if (f.alias or name) == key:
+                return getattr(obj, name)
+        return None
+    if isinstance(obj, dict):
+        return obj.get(key)
+    if isinstance(obj, tuple) and isinstance(key, int) and key < len(obj):
+        return obj[key]
+    return None
+
+
+def _recorded_values(values: dict) -> dict[str, dict]:
+    maneuvers = values.get("maneuvers")
+    if not isinstance(maneuvers, dict):
+        return {}
+    return {n: m for n, m in maneuvers.items() if isinstance(m, dict) and m.get("type") == "recorded"}
+
+
+def _yaml_value(v: object) -> object:
+    """A change's value as the YAML builder would give it: tuples for sequences, Python numbers."""
+    if hasattr(v, "tolist") and type(v).__module__ == "numpy":  # a numpy scalar or array
+        v = v.tolist()
+    if isinstance(v, dict):
+        return {k: _yaml_value(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return tuple(_yaml_value(x) for x in v)
+    return v
+
+
+# One segment of a key path: `.key` (or `key` first), `[3]`, `['any key']`.
+_SEGMENT = re.compile(r"""(?P<dot>\.)?(?P<key>[A-Za-z_][A-Za-z0-9_\-]*)|\[(?P<index>[0-9]+)\]|\[(?P<quoted>'(?:[^'\\]|\\.)*'|"(?:[^"\\]|\\.)*")\]""")
+
+
+def _path_segments(path: str) -> list[str | int] | None:
+    """``design.speeds_mps[0]`` -> ``["design", "speeds_mps", 0]``; None if ``path`` does not parse."""
+    segs: list[str | int] = []
+    pos = 0
+    while pos < len(path):
+        m = _SEGMENT.match(path, pos)
+        if m is None or (m.group("key") is not None and bool(m.group("dot")) != (pos > 0)):
+            return None
+        if m.group("key") is not None:
+            segs.append(m.group("key"))
+        elif m.group("index") is not None:
+            if not segs:
+                return None
+            segs.append(int(m.group("index")))
+        else:
+            segs.append(ast.literal_eval(m.group("quoted")))
+        pos = m.end()
+    return segs or None
+
+
+def _path_head(path: str) -> str | int | None:
+    segs = _path_segments(path) if isinstance(path, str) else None
+    return segs[0] if segs else None
+
+
+def _set_path(values: dict, spec: Spec, path: object, value: object) -> Problem | None:
+    """Set ``values`` (those of ``spec``) at ``path`` to ``value``; the Problem if the path is
+    malformed or does not fit. A key left at its default on the way is filled in from ``spec``."""
+    segs = _path_segments(path) if isinstance(path, str) else None
+    if segs is None:
+        return Problem(f"not a key path: {clip(str(path), quoted=True)} (write e.g. 'vehicle.mass_kg', "
+                       "'design.speeds_mps[0]', \"maneuvers['my maneuver'].type\")")
+    node: object = values
+    obj: object = spec
+    where = ""
+    for i, seg in enumerate(segs):
+        last = i == len(segs) - 1
+        if isinstance(seg, int):
+            if not isinstance(node, tuple):
+                return Problem(f"holds {_show_typed(node)}, not a list, so it has no item [{seg}]", path=where)
+            if seg >= len(node):
+                return Problem(f"has {len(node)} item(s), so no item [{seg}]", path=where)
+            if last:
+                _setter(values, segs[:i])(node[:seg] + (value,) + node[seg + 1:])
+                return None
+        else:
+            if not isinstance(node, dict):
+                return Problem(f"holds {_show_typed(node)}, not a mapping, so it has no key {seg!r}", path=where)
+            if last:
+                node[seg] = value
+                return None
+            if node.get(seg) is None:
+                # At its default (or a missing section): its value, or an empty mapping for the
+                # schema to ask for the required keys.
+                current = _child(obj, seg)
+                node[seg] = {} if current is None else _plain(current)
+        node = node[seg]  # type: ignore[index]
+        obj = _child(obj, seg)
+        where = _join(where, seg)
+    return None
+
+
+def _setter(values: dict, segs: list[str | int]):
+    """A function setting the value at ``segs`` (an existing path) of ``values``: sequences are
+    tuples, so an item is changed by replacing the whole tuple in its parent."""
+    def set_(new: object) -> None:
+        if not segs:
+            raise AssertionError("the root is a mapping")
+        parent: object = values
+        for s in segs[:-1]:
+            parent = parent[s]  # type: ignore[index]
+        last = segs[-1]
+        if isinstance(parent, dict):
+            parent[last] = new
+        else:  # a tuple inside a tuple (sliding_mode.poles[i][j])
+            items = list(parent)  # type: ignore[arg-type]
+            items[last] = new  # type: ignore[index]
+            _setter(values, segs[:-1])(tuple(items))
+    return set_
 
 
 # --------------------------------------------------------------------------- the stages

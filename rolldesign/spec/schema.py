@@ -81,6 +81,11 @@ class Vehicle(_Model):
     cornering_stiffness_rear_n_per_rad: Annotated[float, Field(gt=0, le=1e7)]  # Ch (axle)
     gravity_mps2: Annotated[float, Field(gt=0, le=30)] = 9.81  # g
     steering_ratio: Annotated[float, Field(gt=0, le=100)]  # steering-wheel angle / road-wheel angle
+    # mu, peak tyre-road friction coefficient (1.0: dry asphalt; 0.05 glare ice .. 2 racing slicks).
+    # Gives the differential brake force the tyres can give, F_max = mu m g / 2
+    # (design.gains.brake_capacity_n), which synth and simulate warn about; it never enters the
+    # design (controller.max_brake_force_n does).
+    tyre_road_friction: Annotated[float, Field(ge=0.05, le=2.0)] = 1.0
 
 
 # --------------------------------------------------------------------------- uncertainty grid
@@ -206,6 +211,24 @@ class InitialModel(_Model):
     index: Annotated[int, Field(ge=0)] | None = None
 
 
+class Plausible(_Model):
+    """The plausible range of each input of the firmware's estimator step (``rd_step``): a sample
+    with |a_y| or |phi| above its bound, or not finite, is rejected (the state is left unchanged,
+    the sample counted, the brake force 0), so that one absurd sample cannot bias the bank's
+    accumulated costs for the rest of the drive. The defaults are physical bounds, well beyond
+    what a car's sensors read while it is on its wheels (docs/spec.md)."""
+
+    # Tyres limit a passenger car's lateral acceleration to about 1.2 g (12 m/s^2); 30 m/s^2
+    # (3 g) leaves room for vibration and kerb strikes. Must exceed the activation threshold.
+    max_abs_ay_mps2: Annotated[float, Field(gt=0, le=1000, allow_inf_nan=False)] = 30.0
+    # Body roll in handling stays below 0.15 rad (8.6 deg); the suspension's bump stops end it
+    # near 0.25 rad. Unset (null): plausible_roll_rad, 0.6 rad (34 deg, beyond any suspension
+    # roll) or twice the roll angle at which eq. (6) reaches the LTR limit at rest on the softest
+    # grid point, whichever is larger, so that no valid vehicle needs the key; a value given must
+    # exceed that angle (checks.py).
+    max_abs_roll_rad: Annotated[float, Field(gt=0, le=1.5707963267948966, allow_inf_nan=False)] | None = None
+
+
 class Estimator(_Model):
     """MMST estimator bank (paper eq. (7)-(10)), run by firmware at ``sample_time_s``."""
 
@@ -223,6 +246,8 @@ class Estimator(_Model):
     tie_tolerance: NonNegFloat = 0.0
     hysteresis: NonNegFloat = 0.0
     min_dwell_time_s: NonNegFloat = 0.0
+    # The plausibility gate of the firmware's step (issue 13): samples outside it are rejected.
+    plausible: Plausible = Plausible()
 
 
 # --------------------------------------------------------------------------- maneuvers (issue 3)
@@ -532,8 +557,8 @@ class VerifySearch(_Model):
     # Structured families evaluated exhaustively (the bases of the runs); docs/verify.md.
     families: tuple[Literal["bang_bang", "resonant", "threshold_riding", "linear_optimum"], ...] = (
         "bang_bang", "resonant", "threshold_riding", "linear_optimum")
-    # Mixed with the spec's hash, the grid point, the speed and the controller into each case's
-    # seed: the same spec and seed give the same inputs, bit for bit.
+    # Mixed with the design's fingerprint (design.compose.seed_base), the grid point, the speed and
+    # the controller into each case's seed: the same design and seed give the same inputs, bit for bit.
     seed: Annotated[int, Field(ge=0, le=2**63 - 1)] = 0
 
 
@@ -604,9 +629,17 @@ class VerifiedPoint(_Model):
 class Verification(_Model):
     """What verified this design: written by ``rolldesign harden`` when verify found no input above
     ``limits.ltr_limit`` (docs/harden.md). It is a record about the design, not an input of it:
-    it does not enter the spec hash, and it applies only while that hash is ``spec_sha256`` (the
-    loader refuses a stale record: the spec was edited after it was verified)."""
+    it does not enter the spec hash. It applies only to the loop it verified: the design refuses a
+    record whose ``design_fingerprint`` is not its own (the vehicle, limits, law or gains changed
+    after it was verified), while keys verify does not depend on (the estimator, the output, the
+    verify settings, a new key with a default elsewhere) leave it valid."""
 
+    # What the peaks are of (design.compose.design_fingerprint): the vehicle, the grid, the limits,
+    # the controller, the loop's time step, duration, speeds and speed law, and the shipped gains.
+    # The design refuses a record whose fingerprint is not its own (exit 2).
+    design_fingerprint: Sha256Hex
+    # The spec hash when it was verified (the case seeds derive from the fingerprint, so
+    # `rolldesign verify` reproduces the record bit for bit while the fingerprint holds).
     spec_sha256: Sha256Hex
     # SHA-256 of the design set's recorded inputs: "name samples_sha256" lines, sorted by name.
     corpus_sha256: Sha256Hex
@@ -650,3 +683,24 @@ def corpus_sha256(spec: Spec) -> str:
     lines = sorted(f"{n} {spec.maneuvers[n].samples_sha256}\n" for n in names
                    if n in spec.maneuvers and isinstance(spec.maneuvers[n], Recorded))
     return hashlib.sha256("".join(lines).encode("ascii")).hexdigest()
+
+
+def roll_at_ltr_limit_rad(spec: Spec) -> float:
+    """The roll angle at which eq. (6) at rest (phi_dot = 0, |LTR| = 2 k |phi| / (m g T)) reaches
+    ``limits.ltr_limit`` on the softest grid point: ltr_limit m g T / (2 k_min), rad."""
+    veh = spec.vehicle
+    k_min = min(axis_values(spec.uncertainty.roll_stiffness_nm_per_rad))
+    return spec.limits.ltr_limit * veh.mass_kg * veh.gravity_mps2 * veh.track_width_m / (2.0 * k_min)
+
+
+# Default bound of the plausibility gate's |phi|, rad (Plausible.max_abs_roll_rad).
+DEFAULT_PLAUSIBLE_ROLL_RAD = 0.6
+
+
+def plausible_roll_rad(spec: Spec) -> float:
+    """The gate's |phi| bound: ``estimator.plausible.max_abs_roll_rad``, or unset, the larger of
+    0.6 rad and twice ``roll_at_ltr_limit_rad`` (capped at pi/2)."""
+    given = spec.estimator.plausible.max_abs_roll_rad
+    if given is not None:
+        return float(given)
+    return min(math.pi / 2, max(DEFAULT_PLAUSIBLE_ROLL_RAD, 2.0 * roll_at_ltr_limit_rad(spec)))

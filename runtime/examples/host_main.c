@@ -1,7 +1,8 @@
 /*
  * host_main.c - runs the example controller on the host: reads "a_y phi" pairs (m/s^2, rad),
- * one sample per line, from stdin and prints "selected cg_height_m brake_force_n" per sample
- * (%.9g: exact for float). The tests feed it a simulated elk test and compare with Python.
+ * one sample per line, from stdin and prints "selected cg_height_m brake_force_n faults" per
+ * sample (%.9g: exact for float; faults: the ticks that faulted so far). The tests feed it a
+ * simulated elk test (with spikes) and compare with Python.
  */
 #include <stdio.h>
 
@@ -18,7 +19,7 @@ int main(void)
         unsigned int sel = 0u;
         rd_real_t h = (rd_real_t)0;
         rd_real_t u = rollover_tick((rd_real_t)ay, (rd_real_t)phi, &sel, &h);
-        printf("%u %.9g %.9g\n", sel, (double)h, (double)u);
+        printf("%u %.9g %.9g %lu\n", sel, (double)h, (double)u, rollover_faults());
     }
     return 0;
 }

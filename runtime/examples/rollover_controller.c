@@ -17,10 +17,12 @@
 #endif
 
 static const rd_config car_config = RD_CONFIG(mmst_table2, MMST_TABLE2);
-static rd_state car_state; /* the only mutable data: owned here, not by the runtime */
+static rd_state car_state;      /* the mutable data: owned here, not by the runtime */
+static unsigned long car_faults; /* ticks whose rd_step did not return RD_OK */
 
 int rollover_init(void)
 {
+    car_faults = 0ul;
     return (int)rd_init(&car_state, &car_config);
 }
 
@@ -28,9 +30,17 @@ rd_real_t rollover_tick(rd_real_t a_y_mps2, rd_real_t roll_rad, unsigned int *se
                         rd_real_t *cg_height_m)
 {
     rd_output out;
-    if (rd_step(&car_state, a_y_mps2, roll_rad, &out) != RD_OK) {
-        /* A non-finite sensor value: the state was not touched and out.brake_force_n is 0.
-         * A real integration would also count the fault and raise a diagnostic here. */
+    rd_real_t u = (rd_real_t)0;
+    rd_status s = rd_step(&car_state, a_y_mps2, roll_rad, &out);
+    if (s == RD_OK) {
+        u = out.brake_force_n;
+    } else {
+        /* RD_ERR_INPUT / RD_ERR_IMPLAUSIBLE: a sensor value that is not finite or out of its
+         * plausible range; the estimator skipped it (car_state.rejected counts them).
+         * RD_ERR_STATE / RD_ERR_NULL: rollover_init did not succeed. Either way: no braking
+         * (rd_step wrote a safe output too). A real integration raises a diagnostic here and
+         * decides, from the fault count, when to switch the function off. */
+        ++car_faults;
     }
     if (selected != NULL) {
         *selected = out.selected;
@@ -38,7 +48,12 @@ rd_real_t rollover_tick(rd_real_t a_y_mps2, rd_real_t roll_rad, unsigned int *se
     if (cg_height_m != NULL) {
         *cg_height_m = out.cg_height_m;
     }
-    return out.brake_force_n;
+    return u;
+}
+
+unsigned long rollover_faults(void)
+{
+    return car_faults;
 }
 
 rd_real_t rollover_sample_time_s(void)

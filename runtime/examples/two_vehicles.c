@@ -4,6 +4,8 @@
  * vehicle has its own const config (flash) and its own state (RAM); the runtime has none.
  *
  * Reads "a_y_1 phi_1 a_y_2 phi_2" per line from stdin, prints "sel_1 u_1 sel_2 u_2" (%.9g).
+ * A sample rd_step rejects (not finite, or outside the header's plausible range) gives that
+ * vehicle's safe output, u = 0, which is printed as it is; any other error stops the program.
  * Build: cc -I<runtime> -I<gen>/mmst_table2 -I<gen>/lmi_bus two_vehicles.c rolldesign_runtime.c
  */
 #include <stdio.h>
@@ -28,6 +30,12 @@ static const rd_config bus = RD_CONFIG(lmi_bus, LMI_BUS);
 static const rd_config bus = RD_CONFIG_NO_GAINS(lmi_bus, LMI_BUS);
 #endif
 
+/* RD_OK, or a rejected sensor sample (its output is the safe one: u = 0). */
+static int sample_ok(rd_status s)
+{
+    return s == RD_OK || s == RD_ERR_INPUT || s == RD_ERR_IMPLAUSIBLE;
+}
+
 int main(void)
 {
     static rd_state car_state, bus_state;
@@ -38,8 +46,9 @@ int main(void)
     }
     while (scanf("%lf %lf %lf %lf", &a1, &p1, &a2, &p2) == 4) {
         rd_output o1, o2;
-        if (rd_step(&car_state, (rd_real_t)a1, (rd_real_t)p1, &o1) != RD_OK ||
-            rd_step(&bus_state, (rd_real_t)a2, (rd_real_t)p2, &o2) != RD_OK) {
+        rd_status s1 = rd_step(&car_state, (rd_real_t)a1, (rd_real_t)p1, &o1);
+        rd_status s2 = rd_step(&bus_state, (rd_real_t)a2, (rd_real_t)p2, &o2);
+        if (!sample_ok(s1) || !sample_ok(s2)) {
             fprintf(stderr, "rd_step failed\n");
             return 1;
         }
