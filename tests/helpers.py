@@ -74,3 +74,40 @@ def assert_fast_matches_reference(fast, ref, settle_tolerance: float) -> None:
     assert np.allclose(fast.peak_ltr[full], ref.peak_ltr[full], rtol=0, atol=1e-12)
     assert np.array_equal(fast.t_peak_s[full], ref.t_peak_s[full])
     assert np.allclose(fast.speed_end_mps[full], ref.speed_end_mps[full], rtol=1e-12)
+
+
+# --------------------------------------------------------------------------- CLI attack helpers
+# (the reliability tests: one-line edits of a bundled spec, through the CLI, never a traceback)
+def cli(*args):
+    """``rolldesign ARGS`` through typer's CliRunner; never a traceback, never an exception other
+    than the exit."""
+    from typer.testing import CliRunner
+
+    from rolldesign.cli import app
+
+    r = CliRunner().invoke(app, [str(a) for a in args])
+    assert "Traceback" not in r.output, r.output
+    assert r.exception is None or isinstance(r.exception, SystemExit), repr(r.exception)
+    return r
+
+
+def sed(tmp_path: Path, spec: str, old: str, new: str, *, name: str = "x.yaml") -> Path:
+    """The bundled spec with one line edited (``old`` must occur exactly once)."""
+    text = (ROOT / "specs" / f"{spec}.yaml").read_text()
+    assert text.count(old) == 1, old
+    p = tmp_path / name
+    p.write_text(text.replace(old, new))
+    return p
+
+
+def load_errors(p: Path) -> list[str]:
+    """The formatted problems of loading ``p``, which must fail with exit code 2."""
+    import pytest
+
+    from rolldesign.errors import SpecError
+    from rolldesign.spec.loader import load_spec
+
+    with pytest.raises(SpecError) as ei:
+        load_spec(p)
+    assert ei.value.exit_code == 2
+    return [q.format() for q in ei.value.problems]

@@ -29,33 +29,12 @@ from rolldesign.emit.cformat import c_count, c_float
 from rolldesign.errors import DesignError, SpecError
 from rolldesign.spec.loader import load_spec, load_spec_text
 
-from .helpers import ROOT, spec_text
+from .helpers import ROOT, cli, load_errors, sed, spec_text
 
 runner = CliRunner()
 LINUX = sys.platform.startswith("linux")
 
 
-def cli(*args):
-    r = runner.invoke(app, [str(a) for a in args])
-    assert "Traceback" not in r.output, r.output
-    assert r.exception is None or isinstance(r.exception, SystemExit), repr(r.exception)
-    return r
-
-
-def sed(tmp_path: Path, spec: str, old: str, new: str, *, name: str = "x.yaml") -> Path:
-    """The bundled spec with one line edited (``old`` must occur exactly once)."""
-    text = (ROOT / "specs" / f"{spec}.yaml").read_text()
-    assert text.count(old) == 1, old
-    p = tmp_path / name
-    p.write_text(text.replace(old, new))
-    return p
-
-
-def load_errors(p: Path) -> list[str]:
-    with pytest.raises(SpecError) as ei:
-        load_spec(p)
-    assert ei.value.exit_code == 2
-    return [q.format() for q in ei.value.problems]
 
 
 def _two_reduced_specs(tmp_path: Path) -> list[Path]:

@@ -28,34 +28,13 @@ from rolldesign.errors import DesignError, SpecError, clip
 from rolldesign.spec.loader import load_spec, load_spec_text
 from rolldesign.spec.schema import AxisRange
 
-from .helpers import ROOT, spec_text
+from .helpers import ROOT, cli, load_errors, sed, spec_text
 
 runner = CliRunner()
 LINUX = sys.platform.startswith("linux")
 RULE = "a spec takes plain decimal numbers and scientific notation (1300, 0.85, 1.5e-3)"
 
 
-def cli(*args):
-    r = runner.invoke(app, [str(a) for a in args])
-    assert "Traceback" not in r.output, r.output
-    assert r.exception is None or isinstance(r.exception, SystemExit), repr(r.exception)
-    return r
-
-
-def sed(tmp_path: Path, spec: str, old: str, new: str, *, name: str = "x.yaml") -> Path:
-    """The bundled spec with one line edited (``old`` must occur exactly once)."""
-    text = (ROOT / "specs" / f"{spec}.yaml").read_text()
-    assert text.count(old) == 1, old
-    p = tmp_path / name
-    p.write_text(text.replace(old, new))
-    return p
-
-
-def load_errors(p: Path) -> list[str]:
-    with pytest.raises(SpecError) as ei:
-        load_spec(p)
-    assert ei.value.exit_code == 2
-    return [q.format() for q in ei.value.problems]
 
 
 def text_errors(text: str, name: str = "x.yaml") -> list[str]:
