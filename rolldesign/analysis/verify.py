@@ -832,6 +832,7 @@ def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | No
                                   time_step_s=su.dt, n_steps=su.n_eval, loop=su.exact)
     searched: dict[int, adversary.SearchResult] = {}
     total = len(keys) + (1 if "global" in vs.starts and gain_keys else 0)
+    base = seed_base(design)  # (the design fingerprint: every case's seed derives from it)
     if "global" in vs.starts and gain_keys:
         sc = vs.search
         cases_in = []
@@ -841,7 +842,7 @@ def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | No
                           for kind, rate in _starts(("design_worst", "l1"), su, worst[j], inputs, loops[j], ()))
             cases_in.append(adversary.SearchCase(
                 plant=i, speed_mps=v, gain=gains[j], model=single_track(veh, points[i].params, v),
-                seed=adversary.case_seed(seed_base(design), points[i].index, v, ctrl, sc.seed), known=known))
+                seed=adversary.case_seed(base, points[i].index, v, ctrl, sc.seed), known=known))
         res = adversary.global_search(plants, cases_in, space=space, population=sc.population,
                                       generations=sc.generations, runs=sc.runs, knots=sc.knots, families=sc.families)
         searched = dict(zip(gain_keys, res))

@@ -21,7 +21,7 @@ from rolldesign.errors import DesignError, Problem, SpecError
 from rolldesign.design.estimator import EstimatorBank, synthesize_bank
 from rolldesign.spec.grid import GridPoint, grid_points
 from rolldesign.model.vehicle import VehicleParams
-from rolldesign.spec.schema import Spec, canonical_spec_json, spec_sha256  # noqa: F401 (re-exported)
+from rolldesign.spec.schema import Spec, spec_sha256
 
 
 @dataclass(frozen=True)

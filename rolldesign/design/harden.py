@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rolldesign.design.compose import Design, design, design_fingerprint, seed_base
+from rolldesign.design.compose import Design, design, seed_base
 from rolldesign.errors import DesignError
 from rolldesign.analysis import adversary
 from rolldesign.spec.schema import (Recorded, Spec, VerifiedCase, VerifiedPoint, Verification, corpus_sha256,
@@ -119,18 +119,19 @@ def verification_record(d: Design, v) -> Verification:
     """The record of verify result ``v`` of design ``d``: per grid point, every controlled case's
     peak and the search that found it (starts, evaluations, the case seed)."""
     seed = int(d.spec.verify.search.seed)
+    base = seed_base(d)
     points = []
     for p in d.points:
         cases = tuple(VerifiedCase(
             controller=c.controller, speed_mps=float(c.speed_mps), peak_ltr=float(c.peak_ltr), found_by=c.found_by,
             starts=tuple(k for k, _ in c.spread.peaks),
             evaluations=0 if c.search is None else int(c.search.evaluations),
-            seed=adversary.case_seed(seed_base(d), p.index, c.speed_mps, c.controller, seed))
+            seed=adversary.case_seed(base, p.index, c.speed_mps, c.controller, seed))
             for c in v.cases if c.point.index == p.index and c.controller in CONTROLLED)
         if not cases:
             raise DesignError("harden", f"verify ran no controlled case at {p.label}: add proportional to verify.controllers")
         points.append(VerifiedPoint(grid_index=p.index, cases=cases))
-    return Verification(design_fingerprint=design_fingerprint(d.spec, d.gains), spec_sha256=d.spec_sha256,
+    return Verification(design_fingerprint=base, spec_sha256=d.spec_sha256,
                         corpus_sha256=corpus_sha256(d.spec),
                         ltr_limit=float(d.spec.limits.ltr_limit), points=tuple(points))
 
