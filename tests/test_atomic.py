@@ -435,9 +435,11 @@ def test_sigkill_during_rolldesign_synth(tmp_path):
     ls = load_spec(spec)
     new = as_tree(emit_all(design(ls.spec, source_name=ls.source_name)))
     assert new != old
-    events = ["prepare", "prepare", "prepared", "commit", "swap", "committed"]
+    # The write's checkpoints: one "prepare" per file of the unit (.h, .json, .a2l), then the commit.
+    events = ["prepare"] * sum("/" in rel for rel in new) + ["prepared", "commit", "swap", "committed"]
+    last = len(events) - 1  # after "committed": the new unit is in place
     # Kill after step k of the write (a jittered instant after it), or at a random instant (None).
-    plan = [0, 5, 1, 3, None, 2, 4, None, 3, None]
+    plan = [0, last, 1, 3, None, 2, 4, None, 3, None]
     rng = random.Random(7)
     seen = {"old": 0, "new": 0, "window": 0}
     for it, k in enumerate(plan):
