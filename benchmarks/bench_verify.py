@@ -60,12 +60,12 @@ def main() -> int:
                          gain=np.zeros(64)), settings=LoopSettings.from_spec(spec), stop_at_violation=False)
 
     runs = {}
-    for name, d in (("today", d_old), ("default", d_new)):
+    for name, d, nlp in (("today", d_old, "interpreted"), ("default", d_new, "auto")):
         w0, c0 = time.perf_counter(), time.process_time()
-        res = run_verify(d)
+        res = run_verify(d, nlp=nlp)
         runs[name] = (res, time.perf_counter() - w0, time.process_time() - c0)
         print(f"{name:8s} wall {runs[name][1]:7.1f} s  cpu {runs[name][2]:7.1f} s  "
-              f"(starts {list(d.spec.verify.starts)}, refine {d.spec.verify.refine})", flush=True)
+              f"(starts {list(d.spec.verify.starts)}, refine {d.spec.verify.refine}, nlp {nlp})", flush=True)
     (old, w_old, c_old), (new, w_new, c_new) = runs["today"], runs["default"]
     print(f"ratio default / today: wall {w_new / w_old:.3f}, cpu {c_new / c_old:.3f}")
     print()

@@ -63,7 +63,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rolldesign.model.vehicle import SingleTrack
-from rolldesign.sim.kernel import Batch, LoopSettings, PlantTable, SteeringInputs, simulate_batch
+from rolldesign.sim.kernel import Batch, LoopSettings, PlantTable, SteeringInputs, interp_rows, simulate_batch
 
 __all__ = ["SearchSpace", "SearchCase", "Candidate", "SearchResult", "Lever", "case_seed", "project",
            "steering_rows", "exact_peaks", "global_search", "levers", "near_threshold_time", "distinct",
@@ -291,11 +291,9 @@ def steering_rows(delta: np.ndarray, t_nodes: np.ndarray, time_step_s: float, n_
     slopes = np.diff(delta, axis=1) / np.diff(t_nodes)  # np.interp: slope (y1 - y0) / (x1 - x0) ...
     rows = np.empty((delta.shape[0], len(th))) if out is None else out[:delta.shape[0]]
     # ... times (x - x0), plus y0 (on a node: slope x 0 + y0 = y0, np.interp's node value, as
-    # the slopes of admissible inputs are finite).
-    part = rows[:, :head]
-    np.multiply(slopes[:, j], th[:head] - x0, out=part)
-    part += delta[:, j]
-    rows[:, head:] = delta[:, -1:]
+    # the slopes of admissible inputs are finite); the held value from T on. One numba pass
+    # (kernel.interp_rows), the same IEEE operations as numpy's two.
+    interp_rows(delta, np.ascontiguousarray(slopes), j.astype(np.int64), th[:head] - x0, head, rows)
     # The last sample that may differ from the held value: the end of the segment after the last
     # node that differs from it (a sample inside that segment could round to the held value;
     # then the input is declared constant a little late, which only delays a settle exit).

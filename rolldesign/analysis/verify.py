@@ -64,7 +64,13 @@ from __future__ import annotations
 
 import json
 import dataclasses
+import functools
 import math
+import os
+import shlex
+import sys
+import threading
+from pathlib import Path
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -73,11 +79,11 @@ import numpy as np
 from rolldesign import __version__
 from rolldesign.analysis import adversary
 from rolldesign.design.compose import Design, seed_base
-from rolldesign.errors import Problem, SpecError
+from rolldesign.errors import Problem, RolldesignError, SpecError
 from rolldesign.design.gains import Scenario, certified_peak_ltr, closed_loop, design_scenarios, l1_norm
 from rolldesign.spec.grid import GridPoint, worst_case_index
 from rolldesign.model.vehicle import VehicleParams, single_track
-from rolldesign.sim.kernel import (MIN_SPEED_MPS, Batch, LoopSettings, PlantTable, SteeringInputs, horizon_steps, plant_table,
+from rolldesign.sim.kernel import (_PACKED, MIN_SPEED_MPS, Batch, LoopSettings, PlantTable, SteeringInputs, horizon_steps, plant_table,
                   simulate_batch, trace_reference)
 from rolldesign.spec.schema import Verify, recorded_csv_text
 
@@ -100,6 +106,10 @@ _SAT_EPS_FRACTION = 1e-3
 _SLIDING_SAT_EPS = 1e-2
 # The traces (and plots) cover the worst input's run up to max(T, t_peak) + this, s.
 _TRACE_TAIL_S = 1.0
+# `run_verify(nlp='auto')` compiles the NLP from this many OCP intervals x IPOPT solves (break-even
+# about 2,000 on an idle 2-core machine).
+_COMPILE_WORK = 4000
+_JIT_LOCK = threading.Lock()  # one NLP compile at a time (it changes the working directory)
 # Two starts ended at the same local optimum when their exact peaks differ by at most this
 # fraction of the case's best (IPOPT's tolerance and the resampling move a peak by ~1e-4).
 SAME_OPTIMUM = 1e-3
@@ -385,92 +395,236 @@ class _SlidingLaw:
 _LTR_WIDTH_PER_MPS2 = 0.1
 
 
+_Q_SCALARS = ("mass_kg", "threshold", "ltr_on_level", "umax")
+
+
+def _q_values(plants: PlantTable, row: int, *, mass_kg: float, threshold: float, ltr_on_level: float | None,
+              umax: float) -> np.ndarray:
+    """The numbers behind the symbols of `_coefficients(symbolic=True)`: the structurally nonzero
+    coefficients of the plant ``row`` (``PlantTable.packed``, kernel ``_PACKED`` order) and the
+    law's scalars (``_Q_SCALARS``)."""
+    scalars = [mass_kg, threshold, 0.0 if ltr_on_level is None else ltr_on_level,
+               umax if math.isfinite(umax) else 0.0]
+    return np.concatenate([np.asarray(plants.packed[row], dtype=float), np.array(scalars, dtype=float)])
+
+
+def _coefficients(ca, plants: PlantTable | None, row: int, *, mass_kg: float, threshold: float,
+                  ltr_on_level: float | None, umax: float, symbolic: bool):
+    """The plant's coefficients and the law's scalars as casadi expressions, and the symbol vector q.
+
+    ``symbolic=False``: constants of the plant ``row`` (q is empty; the NLP is this grid point's
+    alone). ``symbolic=True``: the structurally nonzero coefficients (``_PACKED``) and the scalars
+    are entries of one symbol vector q (``_q_values`` gives its numbers), the rest constant zeros,
+    so that one NLP, compiled once, serves every grid point with the same law. Both build the
+    same expression graph (casadi folds the zeros away in both); they differ only where a
+    structurally nonzero coefficient is exactly 0 or 1, where q x = 0 or x exactly: the same numbers."""
+    if not symbolic:
+        return dict(a=[ca.DM(plants.a[row, j]) for j in range(3)],
+                    bd=[ca.DM(plants.b_delta[row, j]) for j in range(3)],
+                    cay=[ca.DM(plants.c_ay[row, j]) for j in range(4)],
+                    day=[float(plants.d_ay[row, j]) for j in range(4)], bu=ca.DM(plants.b_u[row]),
+                    c_ltr=ca.DM(np.array(plants.c_ltr[row], dtype=float)), mass_kg=mass_kg, threshold=threshold,
+                    ltr_on_level=ltr_on_level, umax=umax), ca.SX(0, 1)
+    q = ca.SX.sym("q", len(_PACKED) + len(_Q_SCALARS))
+    a = [ca.SX.zeros(4, 4) for _ in range(3)]
+    bd = [ca.SX.zeros(4, 1) for _ in range(3)]
+    cay = [ca.SX.zeros(4, 1) for _ in range(4)]
+    day = [ca.SX(0.0) for _ in range(4)]
+    bu, c_ltr = ca.SX.zeros(4, 1), ca.SX.zeros(4, 1)
+    for k, (name, idx) in enumerate(_PACKED):
+        if name == "a":
+            a[idx[0]][idx[1], idx[2]] = q[k]
+        elif name == "b_delta":
+            bd[idx[0]][idx[1]] = q[k]
+        elif name == "c_ay":
+            cay[idx[0]][idx[1]] = q[k]
+        elif name == "d_ay":
+            day[idx[0]] = q[k]
+        elif name == "b_u":
+            bu[idx[0]] = q[k]
+        else:  # c_ltr
+            c_ltr[idx[0]] = q[k]
+    m, thr, on, um = (q[len(_PACKED) + j] for j in range(len(_Q_SCALARS)))
+    return dict(a=a, bd=bd, cay=cay, day=day, bu=bu, c_ltr=c_ltr, mass_kg=m, threshold=thr,
+                ltr_on_level=None if ltr_on_level is None else on, umax=um if math.isfinite(umax) else umax), q
+
+
+def _jit_cache_dir() -> str:
+    """Where jitcc.py keeps compiled NLP objects: ``$XDG_CACHE_HOME/rolldesign/jit`` (default
+    ``~/.cache``), like numba's cache of the simulator kernel; safe to delete at any time."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "rolldesign", "jit")
+
+
+def c_compiler() -> str | None:
+    """The C compiler `verify` compiles its NLP with (``cc``, else ``gcc``), or None."""
+    import shutil
+
+    return shutil.which("cc") or shutil.which("gcc")
+
+
+def _nlp(ca, co: dict, q, *, threshold: float, umax: float, braking: bool, n: int, dt: float, substeps: int,
+         max_iter: int, tol: float, sliding: _SlidingLaw | None, compiler: str | None):
+    """(rollout, cold solver, warm solver) of the multiple-shooting NLP over the coefficients ``co``
+    (parameters: K, w, s, then q). ``compiler``: a C compiler to JIT-compile the NLP's functions
+    with (``-O1 -ffp-contract=off``: the compiled code evaluates what casadi's virtual machine
+    evaluates, bit for bit, some 3 x faster), or None for the virtual machine."""
+    a, bd, cay, day, bu = co["a"], co["bd"], co["cay"], co["day"], co["bu"]
+    c_ltr, mass_kg, ltr_on_level = co["c_ltr"], co["mass_kg"], co["ltr_on_level"]
+    x = ca.SX.sym("x", 6)
+    r = ca.SX.sym("r")
+    p = ca.SX.sym("p", 2)  # K, w
+
+    def rhs(xx, rr):
+        st, v, de = xx[:4], xx[4], xx[5]
+        vv = ca.fmax(v, MIN_SPEED_MPS)  # A(v) is singular at v = 0: the simulator's floor
+        iv = 1.0 / vv
+        amat = a[0] + a[1] * iv + a[2] * iv * iv
+        bdv = bd[0] + bd[1] * iv + bd[2] * iv * iv
+        ay = ca.dot(cay[0] * vv + cay[1] + cay[2] * iv + cay[3] * iv * iv, st) + \
+            (day[0] * vv + day[1] + day[2] * iv + day[3] * iv * iv) * de
+        if sliding is not None:  # u = b_in (EQ(v) . x - G(v) sat(S(v) . x / Delta)), always on
+            s_row, eq_row, g = sliding.at(ca, vv)
+            z = ca.dot(s_row, st) / sliding.boundary_layer
+            e = _SLIDING_SAT_EPS
+            sat = 0.5 * (ca.sqrt((z + 1.0) ** 2 + e * e) - ca.sqrt((z - 1.0) ** 2 + e * e))
+            u = sliding.brake_force_per_input * (ca.dot(eq_row, st) - g * sat)
+        elif ltr_on_level is not None:
+            # roll_ltr: on while |LTR| >= on_level, smoothed like the threshold law, the width
+            # read in LTR units (verify.smoothing_mps2 / 10). The smooth model has no hysteresis
+            # or on-time (the law brakes at least as long): it proposes inputs, and every one is
+            # re-simulated with the exact law.
+            ltr = ca.dot(c_ltr, st)
+            wl = _LTR_WIDTH_PER_MPS2 * p[1]
+            act = 0.5 * (1.0 + ca.tanh((ca.sqrt(ltr * ltr + (0.01 * wl) ** 2) - ltr_on_level) / wl))
+            u = p[0] * ay * act
+        elif threshold > 0.0:
+            act = 0.5 * (1.0 + ca.tanh((ca.sqrt(ay * ay + (0.01 * p[1]) ** 2) - co["threshold"]) / p[1]))
+            u = p[0] * ay * act
+        else:
+            u = p[0] * ay  # threshold 0: the law is always on, nothing to smooth
+        if math.isfinite(umax):
+            um = co["umax"]
+            e = _SAT_EPS_FRACTION * um
+            u = 0.5 * (ca.sqrt((u + um) ** 2 + e * e) - ca.sqrt((u - um) ** 2 + e * e))
+        e_u = _ABS_U_EPS_MPS2 * mass_kg
+        # As the simulator: a car at the speed floor brakes no further.
+        dv = ca.if_else(v > MIN_SPEED_MPS, -(ca.sqrt(u * u + e_u * e_u) - e_u) / mass_kg, 0.0) if braking \
+            else 0.0 * v
+        return ca.vertcat(ca.mtimes(amat, st) + bdv * de + bu * u, dv, rr)
+
+    h = dt / substeps
+    xe = x
+    for _ in range(int(substeps)):
+        k1 = rhs(xe, r)
+        k2 = rhs(xe + 0.5 * h * k1, r)
+        k3 = rhs(xe + 0.5 * h * k2, r)
+        k4 = rhs(xe + h * k3, r)
+        xe = xe + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    nq = int(q.shape[0])
+    step = ca.Function("step", [x, r, p, q], [xe])
+    rollout = step.mapaccum("rollout", n)
+
+    xs = ca.MX.sym("X", 6, n + 1)
+    us = ca.MX.sym("U", 1, n)
+    ps = ca.MX.sym("P", 3 + nq)  # K, w, s, q
+    qs = ps[3:]
+    nxt = step.map("steps", "serial", n, [2, 3], [])(xs[:, :n], us, ps[:2], qs) if nq else \
+        step.map(n)(xs[:, :n], us, ca.repmat(ps[:2], 1, n), ca.repmat(qs, 1, n))
+    c_obj = ca.Function("c_ltr", [q], [c_ltr])(qs) if nq else c_ltr  # the constant row as it was
+    nlp = {"x": ca.vertcat(ca.vec(xs), ca.vec(us)), "p": ps,
+           "f": -ps[2] * ca.dot(c_obj, xs[:4, n]), "g": ca.vec(nxt - xs[:, 1:])}
+    base = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.linear_solver": "mumps",
+            "ipopt.max_iter": int(max_iter), "ipopt.tol": float(tol)}
+    warm_opts = {"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-4,
+                 "ipopt.warm_start_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6}
+    if compiler is None:
+        cold = ca.nlpsol("verify_cold", "ipopt", nlp, base)
+        # Warm start from the previous width's primal-dual solution: a small barrier parameter and
+        # bound pushes, or IPOPT would first push the solution back into the interior.
+        warm = ca.nlpsol("verify_warm", "ipopt", nlp, {**base, **warm_opts})
+        return rollout, cold, warm
+    import shutil
+    import tempfile
+
+    # casadi writes the generated C (named by jit_name, which must be an identifier, not a path)
+    # and the shared library into the current directory: they are made in a private temporary
+    # one, entered for the two builds only (under a lock; the working directory is the process's)
+    # and removed once both are loaded (a loaded library needs no file).
+    with _JIT_LOCK:
+        here = os.getcwd()
+        tmp = tempfile.mkdtemp(prefix="rolldesign-verify-")
+        try:
+            os.chdir(tmp)
+            # One source name for both solvers (their generated C is then the same text), compiled
+            # through the object cache of jitcc.py: once per machine, not twice per process.
+            front = " ".join(shlex.quote(a) for a in (sys.executable, str(Path(__file__).with_name("jitcc.py")),
+                                                     _jit_cache_dir(), compiler))
+            jit = {"jit": True, "compiler": "shell", "jit_cleanup": False, "jit_name": "rolldesign_verify_nlp",
+                   "jit_temp_suffix": False,
+                   "jit_options": {"compiler": front, "linker": shlex.quote(compiler),
+                                   "flags": ["-O1", "-ffp-contract=off"], "cleanup": False, "verbose": False}}
+            cold = ca.nlpsol("verify_cold", "ipopt", nlp, {**base, **jit})
+            warm = ca.nlpsol("verify_warm", "ipopt", nlp, {**base, **warm_opts, **jit})
+        finally:
+            os.chdir(here)
+            shutil.rmtree(tmp, ignore_errors=True)
+    return rollout, cold, warm
+
+
+@functools.lru_cache(maxsize=8)
+def _shared_nlp(*, threshold_law: bool, roll_ltr: bool, finite_umax: bool, braking: bool, n: int, dt: float,
+                substeps: int, max_iter: int, tol: float, compiler: str | None):
+    """The NLP of one law's structure for every grid point (the plant is a parameter), compiled
+    with ``compiler`` (or None: casadi's virtual machine evaluates the same graph, to the same
+    bits): built once per process (the compile some 3 s per solver at -O1)."""
+    import casadi as ca
+
+    co, q = _coefficients(ca, None, 0, mass_kg=1.0, threshold=1.0 if threshold_law else 0.0,
+                          ltr_on_level=0.5 if roll_ltr else None, umax=1.0 if finite_umax else math.inf,
+                          symbolic=True)
+    return _nlp(ca, co, q, threshold=1.0 if threshold_law else 0.0, umax=1.0 if finite_umax else math.inf,
+                braking=braking, n=n, dt=dt, substeps=substeps, max_iter=max_iter, tol=tol, sliding=None,
+                compiler=compiler)
+
+
 class _Ocp:
     """The multiple-shooting NLP of one grid point (parameters: gain K, width w, sign s), built
-    once and solved for every speed, controller, start and width."""
+    once and solved for every speed, controller, start and width.
+
+    ``shared``: the NLP of the law's structure shared by every grid point (`_shared_nlp`), fed
+    this point's plant as parameters, JIT-compiled with ``compiler`` if one is given; else (and
+    always for the sliding law, whose speed-scheduled tables stay constants) this point's own NLP
+    with its plant as constants, in casadi's virtual machine (verify's evaluation before the
+    shared form; it rounds differently in the derivatives, so IPOPT's path differs in the last
+    digits)."""
 
     def __init__(self, plants: PlantTable, row: int, *, mass_kg: float, threshold: float, umax: float,
                  ltr_on_level: float | None = None,
                  braking: bool, horizon_s: float, intervals: int, substeps: int, delta_max: float,
-                 rate_max: float, max_iter: int, tol: float, sliding: _SlidingLaw | None = None):
+                 rate_max: float, max_iter: int, tol: float, sliding: _SlidingLaw | None = None,
+                 shared: bool = True, compiler: str | None = None):
         import casadi as ca
 
         self.n = n = int(intervals)
         self.dt = float(horizon_s) / n
         self.delta_max, self.rate_max = float(delta_max), float(rate_max)
-        a = [ca.DM(plants.a[row, j]) for j in range(3)]
-        bd = [ca.DM(plants.b_delta[row, j]) for j in range(3)]
-        cay = [ca.DM(plants.c_ay[row, j]) for j in range(4)]
-        day = [float(plants.d_ay[row, j]) for j in range(4)]
-        bu = ca.DM(plants.b_u[row])
         self.c_ltr = np.array(plants.c_ltr[row], dtype=float)
-
-        x = ca.SX.sym("x", 6)
-        r = ca.SX.sym("r")
-        p = ca.SX.sym("p", 2)  # K, w
-
-        def rhs(xx, rr):
-            st, v, de = xx[:4], xx[4], xx[5]
-            vv = ca.fmax(v, MIN_SPEED_MPS)  # A(v) is singular at v = 0: the simulator's floor
-            iv = 1.0 / vv
-            amat = a[0] + a[1] * iv + a[2] * iv * iv
-            bdv = bd[0] + bd[1] * iv + bd[2] * iv * iv
-            ay = ca.dot(cay[0] * vv + cay[1] + cay[2] * iv + cay[3] * iv * iv, st) + \
-                (day[0] * vv + day[1] + day[2] * iv + day[3] * iv * iv) * de
-            if sliding is not None:  # u = b_in (EQ(v) . x - G(v) sat(S(v) . x / Delta)), always on
-                s_row, eq_row, g = sliding.at(ca, vv)
-                z = ca.dot(s_row, st) / sliding.boundary_layer
-                e = _SLIDING_SAT_EPS
-                sat = 0.5 * (ca.sqrt((z + 1.0) ** 2 + e * e) - ca.sqrt((z - 1.0) ** 2 + e * e))
-                u = sliding.brake_force_per_input * (ca.dot(eq_row, st) - g * sat)
-            elif ltr_on_level is not None:
-                # roll_ltr: on while |LTR| >= on_level, smoothed like the threshold law, the width
-                # read in LTR units (verify.smoothing_mps2 / 10). The smooth model has no hysteresis
-                # or on-time (the law brakes at least as long): it proposes inputs, and every one is
-                # re-simulated with the exact law.
-                ltr = ca.dot(ca.DM(self.c_ltr), st)
-                wl = _LTR_WIDTH_PER_MPS2 * p[1]
-                act = 0.5 * (1.0 + ca.tanh((ca.sqrt(ltr * ltr + (0.01 * wl) ** 2) - ltr_on_level) / wl))
-                u = p[0] * ay * act
-            elif threshold > 0.0:
-                act = 0.5 * (1.0 + ca.tanh((ca.sqrt(ay * ay + (0.01 * p[1]) ** 2) - threshold) / p[1]))
-                u = p[0] * ay * act
-            else:
-                u = p[0] * ay  # threshold 0: the law is always on, nothing to smooth
-            if math.isfinite(umax):
-                e = _SAT_EPS_FRACTION * umax
-                u = 0.5 * (ca.sqrt((u + umax) ** 2 + e * e) - ca.sqrt((u - umax) ** 2 + e * e))
-            e_u = _ABS_U_EPS_MPS2 * mass_kg
-            # As the simulator: a car at the speed floor brakes no further.
-            dv = ca.if_else(v > MIN_SPEED_MPS, -(ca.sqrt(u * u + e_u * e_u) - e_u) / mass_kg, 0.0) if braking \
-                else 0.0 * v
-            return ca.vertcat(ca.mtimes(amat, st) + bdv * de + bu * u, dv, rr)
-
-        h = self.dt / substeps
-        xe = x
-        for _ in range(int(substeps)):
-            k1 = rhs(xe, r)
-            k2 = rhs(xe + 0.5 * h * k1, r)
-            k3 = rhs(xe + 0.5 * h * k2, r)
-            k4 = rhs(xe + h * k3, r)
-            xe = xe + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        step = ca.Function("step", [x, r, p], [xe])
-        self._rollout = step.mapaccum("rollout", n)
-
-        xs = ca.MX.sym("X", 6, n + 1)
-        us = ca.MX.sym("U", 1, n)
-        ps = ca.MX.sym("P", 3)  # K, w, s
-        nxt = step.map(n)(xs[:, :n], us, ca.repmat(ps[:2], 1, n))
-        nlp = {"x": ca.vertcat(ca.vec(xs), ca.vec(us)), "p": ps,
-               "f": -ps[2] * ca.dot(ca.DM(self.c_ltr), xs[:4, n]), "g": ca.vec(nxt - xs[:, 1:])}
-        base = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.linear_solver": "mumps",
-                "ipopt.max_iter": int(max_iter), "ipopt.tol": float(tol)}
-        self.cold = ca.nlpsol("verify_cold", "ipopt", nlp, base)
-        # Warm start from the previous width's primal-dual solution: a small barrier parameter and
-        # bound pushes, or IPOPT would first push the solution back into the interior.
-        self.warm = ca.nlpsol("verify_warm", "ipopt", nlp, {
-            **base, "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-4,
-            "ipopt.warm_start_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6})
+        self.shared = shared and sliding is None
+        if self.shared:
+            self._q = _q_values(plants, row, mass_kg=mass_kg, threshold=threshold, ltr_on_level=ltr_on_level,
+                                umax=umax)
+            self._rollout, self.cold, self.warm = _shared_nlp(
+                threshold_law=threshold > 0.0, roll_ltr=ltr_on_level is not None, finite_umax=math.isfinite(umax),
+                braking=bool(braking), n=n, dt=self.dt, substeps=int(substeps), max_iter=int(max_iter),
+                tol=float(tol), compiler=compiler)
+        else:
+            self._q = np.zeros(0)
+            co, q = _coefficients(ca, plants, row, mass_kg=mass_kg, threshold=threshold, ltr_on_level=ltr_on_level,
+                                  umax=umax, symbolic=False)
+            self._rollout, self.cold, self.warm = _nlp(
+                ca, co, q, threshold=threshold, umax=umax, braking=braking, n=n, dt=self.dt, substeps=substeps,
+                max_iter=max_iter, tol=tol, sliding=sliding, compiler=None)
 
     def bounds(self, v0: float) -> tuple[np.ndarray, np.ndarray]:
         n = self.n
@@ -485,14 +639,15 @@ class _Ocp:
     def rollout(self, rate: np.ndarray, v0: float, gain: float, width: float) -> np.ndarray:
         """States (6, N + 1) of the smoothed model under the rates (N,)."""
         x0 = np.array([0.0, 0.0, 0.0, 0.0, v0, 0.0])
-        xs = np.array(self._rollout(x0, rate[None, :], np.tile([[gain], [width]], (1, self.n))))
+        xs = np.array(self._rollout(x0, rate[None, :], np.tile([[gain], [width]], (1, self.n)),
+                                    np.tile(self._q[:, None], (1, self.n))))
         return np.concatenate([x0[:, None], xs], axis=1)
 
     def solve(self, z0, v0: float, gain: float, width: float, sign: float, warm):
         """One IPOPT solve from ``z0`` (warm: the previous solve's duals, or None). Returns (rates (N,),
         status, iterations, smoothed objective s LTR_d(T), duals, the primal solution z)."""
         lbx, ubx = self.bounds(v0)
-        kw = dict(x0=z0, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0, p=[gain, width, sign])
+        kw = dict(x0=z0, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0, p=np.concatenate([[gain, width, sign], self._q]))
         solver = self.cold
         if warm is not None:
             kw.update(lam_x0=warm[0], lam_g0=warm[1])
@@ -729,7 +884,8 @@ def _spread(attempts) -> StartSpread:
 
 
 def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | None = None,
-               on_case: Callable[[int, int, CaseDone | None], None] | None = None) -> VerifyResult:
+               on_case: Callable[[int, int, CaseDone | None], None] | None = None,
+               nlp: str = "auto") -> VerifyResult:
     """Search the worst steering input against every controller of ``spec.verify.controllers``, at
     every grid point and speed (``verify.speeds_mps``, default the design speeds).
 
@@ -744,6 +900,16 @@ def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | No
         Called once before any search with ``(0, cases, None)`` (``cases``: how many cases the run
         has), then after each case with ``(n, cases, CaseDone)``, n = 1 .. cases (for a log line
         per case).
+    nlp : {"auto", "compiled", "interpreted"}
+        How the IPOPT refinement builds and evaluates its NLP. ``auto`` (the default) and
+        ``compiled``: one NLP per law for every grid point (the plant a parameter), JIT-compiled
+        with the C compiler (`c_compiler`; a few seconds per law and process, then some 3 x
+        faster per IPOPT iteration); without a compiler (or when compiling fails) ``auto`` lets
+        casadi's virtual machine evaluate that same NLP, to the same bits, more slowly, and
+        ``compiled`` is an error. ``interpreted``: each grid point's own NLP with its plant as
+        constants, in the virtual machine (verify as it was before the shared form: the
+        benchmark's baseline; its derivatives round differently, so its peaks differ in the last
+        digits, or where IPOPT's path forks, in its local optimum).
 
     Returns
     -------
@@ -758,6 +924,12 @@ def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | No
     if design.gains is None or spec.design is None:
         raise SpecError("verify: the spec has no `design` section, so there are no gains to attack; add one "
                         "(docs/spec.md) or use `rolldesign validate`")
+    if nlp not in ("auto", "compiled", "interpreted"):
+        raise ValueError(f"nlp must be 'auto', 'compiled' or 'interpreted', not {nlp!r}")
+    compiler = None if nlp == "interpreted" else c_compiler()
+    if nlp == "compiled" and compiler is None:
+        raise RolldesignError("verify: no C compiler (cc or gcc) on PATH to compile the NLP with; install one "
+                              "or let verify interpret it")
     vs, d, veh, lim = spec.verify, spec.design, design.vehicle, spec.limits
     if "controllers" not in vs.model_fields_set and design.sliding is not None and "sliding" not in vs.controllers:
         # Not set in the spec and the spec has a sliding-mode design: attack it too (one more NLP per
@@ -853,6 +1025,15 @@ def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | No
                         "its starts are " + (", ".join(k for k in vs.starts if k != "global") or "l1"))
 
     ocps: dict[tuple[int, bool], _Ocp] = {}
+    if nlp == "auto" and compiler is not None:
+        # Compiling pays for a long refinement only (some 10 s per law and process against ~7 ms
+        # per interval and solve saved): a short one runs the same shared NLP in the virtual
+        # machine, to the same bits.
+        per_case = len(vs.starts) if vs.refine == "all" else (1 if vs.refine == "best" else 0)
+        solves = sum(per_case * (len(su.smooth_widths) if c != "none" and g != 0.0 and (thr > 0.0 or roll_ltr) else 1)
+                     for (_, _, c), g in zip(keys, gains) if c != "sliding")
+        if solves * su.n < _COMPILE_WORK:
+            compiler = None
     found = []
     sliding_runs: dict[int, object] = {}
     for j, ((i, v, ctrl), gain) in enumerate(zip(keys, gains)):
@@ -864,11 +1045,22 @@ def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | No
         ocp = None
         if vs.refine != "none":
             if (i, is_sm) not in ocps:  # one NLP per grid point (and law), for every speed, start and width
-                ocps[(i, is_sm)] = _Ocp(plants, i, mass_kg=veh.m, threshold=thr, ltr_on_level=ltr_on, umax=umax,
-                                        braking=d.speed_dynamics == "braking", horizon_s=su.horizon, intervals=su.n,
-                                        substeps=vs.substeps, delta_max=su.delta_max, rate_max=su.rate_max,
-                                        max_iter=vs.ipopt.max_iter, tol=vs.ipopt.tol,
-                                        sliding=laws[i] if is_sm else None)
+                def build(cc):
+                    return _Ocp(plants, i, mass_kg=veh.m, threshold=thr, ltr_on_level=ltr_on, umax=umax,
+                                braking=d.speed_dynamics == "braking", horizon_s=su.horizon, intervals=su.n,
+                                substeps=vs.substeps, delta_max=su.delta_max, rate_max=su.rate_max,
+                                max_iter=vs.ipopt.max_iter, tol=vs.ipopt.tol, sliding=laws[i] if is_sm else None,
+                                shared=nlp != "interpreted", compiler=cc)
+                try:
+                    ocps[(i, is_sm)] = build(compiler)
+                except RuntimeError as exc:  # casadi: the compiler failed; the virtual machine computes the same
+                    if nlp != "auto" or compiler is None:
+                        raise
+                    warnings.append(f"verify: compiling the NLP with {compiler} failed "
+                                    f"({str(exc).splitlines()[0][:160]}); casadi's virtual machine evaluates it "
+                                    "(the same numbers, some 3 x slower)")
+                    compiler = None
+                    ocps[(i, is_sm)] = build(None)
             ocp = ocps[(i, is_sm)]
             lam_h = float(np.max(np.abs(np.linalg.eigvals(loop[0])))) * su.dt_ocp / vs.substeps
             if lam_h > 1.0:

@@ -1029,6 +1029,35 @@ _worker = _worker_py
 _KERNEL = None
 
 
+def _interp_rows_py(delta, slopes, j, dx, head, rows):
+    """rows[r, i] = slopes[r, j[i]] * dx[i] + delta[r, j[i]] for i < head, delta[r, -1] after:
+    numpy.interp's arithmetic (``adversary.steering_rows``) in one pass, without the two
+    (M, head) temporaries that numpy's fancy indexing makes."""
+    last = delta.shape[1] - 1
+    for r in range(delta.shape[0]):
+        for i in range(head):
+            rows[r, i] = slopes[r, j[i]] * dx[i] + delta[r, j[i]]
+        held = delta[r, last]
+        for i in range(head, rows.shape[1]):
+            rows[r, i] = held
+
+
+_interp_rows = None
+
+
+def interp_rows(delta: np.ndarray, slopes: np.ndarray, j: np.ndarray, dx: np.ndarray, head: int,
+                rows: np.ndarray) -> None:
+    """Fill ``rows`` (M, S) from knots ``delta`` (M, N + 1) and their ``slopes`` (M, N): segment
+    ``j`` (head,) int64 and offset ``dx`` (head,) of each of the first ``head`` samples, the last
+    knot held after (compiled by numba on first use, cached on disk like the kernel)."""
+    global _interp_rows
+    if _interp_rows is None:
+        import numba
+
+        _interp_rows = numba.njit(cache=True, nogil=True)(_interp_rows_py)
+    _interp_rows(delta, slopes, j, dx, int(head), rows)
+
+
 def _kernel():
     """Compile (or load from numba's cache) the kernel on first use."""
     global _KERNEL, _lane_stage, _lanes_step, _solve, _settle_data, _load, _finish, _move, _settle, _worker, prange
