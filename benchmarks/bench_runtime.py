@@ -37,7 +37,7 @@ sys.path.insert(0, str(ROOT))
 
 from tests.test_runtime_support import (  # noqa: E402
     ARM_FLAGS, EXAMPLES, RUNTIME, RUNTIME_C, WARN, bank_spec, bundled_design, make_design, open_loop_trace,
-    write_header,
+    c_sources, write_header,
 )
 from rolldesign.model.vehicle import RollParams  # noqa: E402
 
@@ -264,8 +264,10 @@ def measure() -> dict:
         designs = {"mmst_table2": bundled_design("mmst_table2"), "lmi_bus": bundled_design("lmi_bus")}
         for n in BANK_SIZES:
             designs[f"bank{n}"] = make_design(bank_spec(n))
+        gen_ho = work / "gen_header_only"  # the per-vehicle flash: the tables the runtime reads
         for des in designs.values():
             write_header(des, gen)
+            write_header(des, gen_ho, layout="header_only")
         arm = ["arm-none-eabi-gcc", *WARN, *ARM_FLAGS, f"-I{RUNTIME}"]
         # 1. flash / RAM
         rt = work / "rolldesign_runtime.o"
@@ -277,7 +279,7 @@ def measure() -> dict:
             src = work / f"bind_{name}.c"
             src.write_text(BIND.format(name=name, P=name.upper()))
             o = work / f"bind_{name}.o"
-            sh([*arm, f"-DRD_MAX_MODELS={MAX_MODELS_BENCH}", f"-I{gen / name}", "-c", src, "-o", o])
+            sh([*arm, f"-DRD_MAX_MODELS={MAX_MODELS_BENCH}", f"-I{gen_ho / name}", "-c", src, "-o", o])
             res["sizes"][name] = (len(des.bank.models), *arm_size(o))
             res.setdefault("sliding", {})[name] = des.sliding is not None
         for cap in (8, 32, 64):
@@ -289,7 +291,8 @@ def measure() -> dict:
         elf = work / "fw.elf"
         sh(["arm-none-eabi-gcc", *ARM_FLAGS, f"-I{RUNTIME}", f"-I{EXAMPLES}", f"-I{gen / 'mmst_table2'}",
             "--specs=nano.specs", "--specs=nosys.specs", "-Wl,--gc-sections", "-ffunction-sections", "-fdata-sections",
-            RUNTIME_C, EXAMPLES / "rollover_controller.c", EXAMPLES / "firmware_main.c", "-o", elf])
+            RUNTIME_C, EXAMPLES / "rollover_controller.c", EXAMPLES / "firmware_main.c",
+            *c_sources(gen / "mmst_table2"), "-o", elf])
         res["image"] = arm_size(elf)
         # 2. host instructions per step
         des = designs["mmst_table2"]
@@ -303,7 +306,7 @@ def measure() -> dict:
             src.write_text(BENCH_MAIN.format(name=name, P=name.upper()))
             exe = work / f"bench_{name}"
             sh(["gcc", "-std=c99", "-O2", f"-DRD_MAX_MODELS={MAX_MODELS_BENCH}", f"-I{RUNTIME}", f"-I{gen / name}",
-                src, RUNTIME_C, "-o", exe])
+                src, RUNTIME_C, *c_sources(gen / name), "-o", exe])
             res["cg"][n] = callgrind_ir(exe, trace, work)[0]
     ns = np.array(BANK_SIZES, dtype=float)
     ir = np.array([res["cg"][n] for n in BANK_SIZES])

@@ -3,7 +3,8 @@ emitted artifacts under ``--out``, and the read-only golden-file comparison of `
 
 What a write guarantees
 -----------------------
-The emitters give ``{"N/N.h": text, "N/N.json": text, "N/N.a2l": text}``. The files of a spec form a *unit*, the
+The emitters give ``{"N/N.h": text, "N/N.c": text, "N/N.json": text, "N/N.a2l": text}`` (no ``N/N.c``
+with ``output.c_layout: header_only``). The files of a spec form a *unit*, the
 directory ``OUT/N``; a reader (firmware build, ``check``, a person) sees either the previous unit
 or the new one, all files from the same run, never one new and one old, and never a half-written
 file. A SIGKILL at any instant leaves the previous artifacts intact, and everything a killed run
@@ -392,7 +393,16 @@ def _prepare(dfd: int, unit: _Unit, out_dir: Path) -> None:
             continue
         _checkpoint("prepare", f"{unit.name}/{name}" if unit.is_dir else name)
         unit.changed.append(_File(name, data, _tmpfile(dfd, data)))
-    unit.keep += [name for name in old if name not in wanted]  # a user's own files stay
+    # A user's own files stay; a C source that this write of the unit's header does not produce
+    # was written by rolldesign for another output.c_layout and goes with the old unit.
+    stale = _stale_sources(unit.name, wanted) if unit.is_dir else set()
+    unit.keep += [name for name in old if name not in wanted and name not in stale]
+
+
+def _stale_sources(unit: str, wanted) -> set[str]:
+    """``{"N.c"}`` when a write of unit ``N`` has its header ``N.h`` but no ``N.c`` (a header-only
+    unit: an ``N.c`` left from a split one would define the tables a second time), else empty."""
+    return {f"{unit}.c"} if f"{unit}.h" in wanted and f"{unit}.c" not in wanted else set()
 
 
 @dataclass
@@ -720,7 +730,7 @@ class Stale:
     """A generated file that does not match what the spec produces."""
 
     rel: str
-    reason: str  # "missing" | "differs" | "not a regular file"
+    reason: str  # "missing" | "differs" | "not a regular file" | "not generated"
     diff: str  # unified diff (on disk -> from spec), truncated; or a note
 
 
@@ -762,10 +772,21 @@ def check_artifacts(files: dict[str, str], out_dir: Path, *, judge=None, max_dif
     -------
     list[Stale]
         Empty if every file is up to date. A file that is a symlink is stale (``synth`` would
-        replace it with a regular file).
+        replace it with a regular file), and so is an ``N/N.c`` beside a header-only ``N/N.h``
+        ("not generated": ``synth`` removes it).
     """
     stale = []
     out_dir = Path(out_dir)
+    units: dict[str, set[str]] = {}
+    for rel in files:
+        if rel.count("/") == 1:
+            units.setdefault(rel.split("/")[0], set()).add(rel.split("/")[1])
+    for unit, names in sorted(units.items()):
+        for name in sorted(_stale_sources(unit, names)):
+            p = out_dir / unit / name
+            if p.is_file() or p.is_symlink():
+                stale.append(Stale(f"{unit}/{name}", "not generated",
+                                   "(left from output.c_layout: split, the spec is header_only now; synth removes it)"))
     for rel in sorted(files):
         expected = files[rel]
         p = out_dir / rel

@@ -10,6 +10,10 @@
  *
  * (No include guard on purpose: it is included once per vehicle.) An undefined macro reads as 0
  * in #if, so a header that is not a rolldesign header fails the schema check too.
+ *
+ * cppcheck's MISRA addon (2.10) reports rule 2.5 (unused macro) on the caller's
+ * `#define RD_CHECK_PREFIX`, because this file #undefs it after the #if lines that use it: a
+ * false positive, suppressed at the caller's #define (docs/misra.md, RD-D5).
  */
 #ifndef ROLLDESIGN_RUNTIME_H
 #error "rolldesign_check.h: include rolldesign_runtime.h first"
@@ -30,4 +34,7 @@
 #error "rolldesign: the generated header's bank has more models than RD_MAX_MODELS (build every unit with -DRD_MAX_MODELS=<n>)"
 #endif
 
+/* Undefined again, so that the next vehicle can define it (MISRA C:2012 rule 20.5, advisory:
+ * deviation RD-D4 in docs/misra.md). */
+/* cppcheck-suppress misra-c2012-20.5 ; deviation RD-D4 (docs/misra.md): one check per vehicle */
 #undef RD_CHECK_PREFIX

@@ -14,7 +14,9 @@
  * by default (compile with -DRD_REAL_IS_DOUBLE=1 for double, and generate the header with
  * output.c_scalar: double). Reproducing the host bit for bit needs IEEE single arithmetic
  * without contraction into fused multiply-add (see docs/firmware.md): the .c file turns
- * contraction off itself for GCC and clang; do not build it with -ffast-math.
+ * contraction off itself for GCC and clang, and stops any other compiler with an #error until
+ * the build defines RD_FP_CONTRACT_OFF_CONFIRMED; do not build it with -ffast-math.
+ * MISRA C:2012: docs/misra.md (the deviations, RD-Dn, are marked at their sites).
  *
  * Binding a generated header (prefix `mmst_table2`, macro prefix `MMST_TABLE2`) needs no edit
  * of the header:
@@ -27,8 +29,13 @@
  *   static rd_state st;                      (any storage the caller owns)
  *   rd_init(&st, &car);  ...  rd_step(&st, a_y, phi, &out);   (every MMST_TABLE2_SAMPLE_TIME_S)
  *
+ * (With the default output.c_layout: split, add the generated mmst_table2.c, which defines the
+ * tables, to the build once.)
+ *
  * RD_CONFIG also refuses, at compile time, a header whose schema version, scalar type or bank
  * size (> RD_MAX_MODELS) does not fit this runtime (a negative array size: the compiler stops).
+ * At start-up rd_init recomputes the CRC-32 of the tables the config points at and refuses
+ * tables that differ from the header's PREFIX_TABLE_CRC32 (RD_ERR_CRC).
  * A caller built with another RD_MAX_MODELS or RD_REAL_IS_DOUBLE than the runtime does not link:
  * rd_init is a macro for rd_init_<float|double>_m<RD_MAX_MODELS> (see RD_MAX_MODELS below).
  *
@@ -51,8 +58,11 @@ extern "C" {
 
 /* The header schema this runtime reads (rolldesign.spec.SCHEMA_VERSION). */
 #define RD_SCHEMA_VERSION 1
+/* cppcheck-suppress misra-c2012-2.5 ; deviation RD-D3 (docs/misra.md): interface macro */
 #define RD_RUNTIME_VERSION "0.2.0"
 
+/* The one token-pasting macro of the runtime (every binding macro below pastes through it). */
+/* cppcheck-suppress misra-c2012-20.10 ; deviation RD-D1 (docs/misra.md): binding by name */
 #define RD_CAT_(a, b) a##b
 #define RD_CAT(a, b) RD_CAT_(a, b)
 
@@ -95,8 +105,12 @@ typedef enum rd_status {
     RD_ERR_INDEX = 6,           /* a model index out of range */
     RD_ERR_IMPLAUSIBLE = 7,     /* a finite input outside the plausible range: rejected, counted,
                                  * u = 0 */
-    RD_ERR_STATE = 8            /* the state was not stamped by rd_init (never initialised, or
+    RD_ERR_STATE = 8,           /* the state was not stamped by rd_init (never initialised, or
                                  * overwritten): nothing was updated, u = 0 */
+    RD_ERR_CRC = 9              /* the tables' CRC-32 differs from the config's (the header's
+                                 * PREFIX_TABLE_CRC32 or _BANK_CRC32: rd_init; PREFIX_SM_CRC32
+                                 * or _SM_ROBUST_CRC32: rd_sliding_check):
+                                 * corrupted or mismatched tables; the state is not touched */
 } rd_status;
 
 /* Activation laws (PREFIX_ACTIVATION_LAW). */
@@ -146,6 +160,12 @@ typedef struct rd_config {
     /* |u| <= max_brake_force_n (PREFIX_MAX_BRAKE_FORCE_N; the largest finite rd_real_t when the
      * design assumed no limit, which still turns an infinite product into a finite command). */
     rd_real_t max_brake_force_n;
+    /* PREFIX_TABLE_CRC32 (RD_CONFIG; PREFIX_BANK_CRC32 for RD_CONFIG_NO_GAINS): CRC-32 (IEEE
+     * 802.3, reflected 0xEDB88320, init and final XOR 0xFFFFFFFF) of the tables above in the
+     * order ad, bd, cg_height_m, roll_stiffness, roll_damping, gain, gain_feasible (a NULL table
+     * adds nothing), each element's bytes least significant first on any target. rd_init
+     * recomputes it: RD_ERR_CRC on a mismatch. */
+    uint32_t table_crc32;
 } rd_config;
 
 /* The estimator state, owned by the caller (static, stack or a struct of its own). All members
@@ -187,8 +207,9 @@ typedef struct rd_output {
  * error_power 1 or 2, Ts > 0, alpha, beta, tie_tolerance, hysteresis >= 0, 0 <= decay <= 1,
  * plausible bounds and max_brake_force_n > 0, tables non-NULL; with gains: gain_sign +-1,
  * threshold >= 0, a known activation law; roll_ltr: roll tables non-NULL, 0 <= off level <= on
- * level, m g T > 0; all finite), stamp the state for cfg and reset it. On an error the state is
- * left untouched. (A macro for rd_init_float_m32 etc.: see RD_MAX_MODELS.) */
+ * level, m g T > 0; all finite), then the tables against cfg->table_crc32 (RD_ERR_CRC: corrupted
+ * flash, or tables of another run), stamp the state for cfg and reset it. On an error the state
+ * is left untouched. (A macro for rd_init_float_m32 etc.: see RD_MAX_MODELS.) */
 rd_status rd_init(rd_state *st, const rd_config *cfg);
 
 /* Back to straight driving: zero model states and costs, select cfg->initial_model, roll_ltr
@@ -259,81 +280,101 @@ typedef struct rd_sliding_config {
     rd_real_t boundary_layer;           /* Delta > 0, in the unit of s */
     rd_real_t brake_force_per_input;    /* N per unit of the design's input */
     unsigned int interpolation;         /* RD_SM_LINEAR_IN_SPEED or RD_SM_LINEAR_IN_INVERSE_SPEED */
+    /* PREFIX_SM_CRC32 (or _SM_ROBUST_CRC32): the CRC-32 of rd_config.table_crc32 over
+     * speed_mps, inverse_speed, surface, equivalent, switching_gain (NULL tables add nothing);
+     * rd_sliding_check recomputes it: RD_ERR_CRC on a mismatch. */
+    uint32_t table_crc32;
 } rd_sliding_config;
 
 /* Check a sliding-mode config once (dims, NULLs, increasing positive speeds, Delta > 0, G >= 0,
- * a known interpolation). */
+ * a known interpolation), then its tables against table_crc32 (RD_ERR_CRC). */
 rd_status rd_sliding_check(const rd_sliding_config *sc);
 
 /* The sliding-mode brake force (N) for bank model `model` at speed `speed_mps` from the state
  * estimate x[4]. Non-finite inputs, a speed <= 0 or an out-of-range model: an error status and
- * *brake_force_n = 0. */
+ * *brake_force_n = 0; so too (RD_ERR_INPUT) a finite state so large that the law overflows. */
 rd_status rd_sliding_command(const rd_sliding_config *sc, unsigned int model, rd_real_t speed_mps,
                              const rd_real_t x[4], rd_real_t *brake_force_n);
 
 /* ---- Binding a generated header ---------------------------------------------------------- */
+/* Every name of a generated header is pasted with RD_CAT (the one macro with ##, deviation
+ * RD-D1 in docs/misra.md), which expands its arguments first: the prefixes may themselves be
+ * macros (#define CAR mmst_table2). Counts are compared as unsigned int, whatever the header's
+ * literal (8 or 8u). */
 /* 0u, or a compile error (negative array size) when cond is false. */
 #define RD_REQUIRE_(cond) (0u * (unsigned int)sizeof(char[(cond) ? 1 : -1]))
 #define RD_HEADER_FITS_(P)                                                                   \
-    (RD_REQUIRE_(P##_SCHEMA_VERSION == RD_SCHEMA_VERSION) +                                  \
-     RD_REQUIRE_(P##_SCALAR_IS_DOUBLE == RD_REAL_IS_DOUBLE) +                                \
-     RD_REQUIRE_(P##_N_MODELS >= 1 && P##_N_MODELS <= RD_MAX_MODELS))
+    (RD_REQUIRE_((unsigned int)(RD_CAT(P, _SCHEMA_VERSION)) == (unsigned int)RD_SCHEMA_VERSION) + \
+     RD_REQUIRE_((unsigned int)(RD_CAT(P, _SCALAR_IS_DOUBLE)) == (unsigned int)RD_REAL_IS_DOUBLE) + \
+     RD_REQUIRE_(((unsigned int)(RD_CAT(P, _N_MODELS)) >= 1u) &&                              \
+                 ((unsigned int)(RD_CAT(P, _N_MODELS)) <= (unsigned int)RD_MAX_MODELS)))
 
 #define RD_CONFIG_BANK_(p, P)                                                                \
-    (unsigned int)(P##_SCHEMA_VERSION) + RD_HEADER_FITS_(P), (unsigned int)(P##_N_MODELS),   \
-        p##_bank_ad, p##_bank_bd, p##_bank_cg_height_m, P##_SAMPLE_TIME_S, P##_MMST_ALPHA,   \
-        P##_MMST_BETA, P##_MMST_DECAY, P##_MMST_TIE_TOLERANCE, P##_MMST_HYSTERESIS,          \
-        (unsigned int)(P##_MMST_ERROR_POWER), (unsigned int)(P##_MMST_MIN_DWELL_SAMPLES),    \
-        (unsigned int)(P##_INITIAL_MODEL)
+    (unsigned int)(RD_CAT(P, _SCHEMA_VERSION)) + RD_HEADER_FITS_(P),                         \
+        (unsigned int)(RD_CAT(P, _N_MODELS)), RD_CAT(p, _bank_ad), RD_CAT(p, _bank_bd),       \
+        RD_CAT(p, _bank_cg_height_m), RD_CAT(P, _SAMPLE_TIME_S), RD_CAT(P, _MMST_ALPHA),     \
+        RD_CAT(P, _MMST_BETA), RD_CAT(P, _MMST_DECAY), RD_CAT(P, _MMST_TIE_TOLERANCE),       \
+        RD_CAT(P, _MMST_HYSTERESIS), (unsigned int)(RD_CAT(P, _MMST_ERROR_POWER)),           \
+        (unsigned int)(RD_CAT(P, _MMST_MIN_DWELL_SAMPLES)), (unsigned int)(RD_CAT(P, _INITIAL_MODEL))
 
 /* The plausibility gate and the brake limit (every header defines the three). */
 #define RD_CONFIG_SAFETY_(P)                                                                 \
-    P##_PLAUSIBLE_MAX_ABS_AY_MPS2, P##_PLAUSIBLE_MAX_ABS_ROLL_RAD, P##_MAX_BRAKE_FORCE_N
+    RD_CAT(P, _PLAUSIBLE_MAX_ABS_AY_MPS2), RD_CAT(P, _PLAUSIBLE_MAX_ABS_ROLL_RAD),           \
+        RD_CAT(P, _MAX_BRAKE_FORCE_N)
 
-/* An initializer for rd_config from a header with PREFIX_HAS_GAINS 1. The arguments may
- * themselves be macros (#define CAR mmst_table2): the wrappers expand them before pasting. */
-#define RD_CONFIG(p, P) RD_CONFIG_(p, P)
-#define RD_CONFIG_(p, P)                                                                     \
+/* An initializer for rd_config from a header with PREFIX_HAS_GAINS 1. */
+#define RD_CONFIG(p, P)                                                                      \
     {                                                                                        \
-        RD_CONFIG_BANK_(p, P), p##_gain, p##_gain_feasible, (rd_real_t)(P##_GAIN_SIGN),      \
-            P##_ACTIVATION_THRESHOLD_MPS2, (unsigned int)(P##_ACTIVATION_LAW),               \
-            p##_bank_roll_stiffness, p##_bank_roll_damping, P##_LTR_ON_LEVEL,                \
-            P##_LTR_OFF_LEVEL, (unsigned int)(P##_MIN_ON_SAMPLES), P##_LTR_MGT_N,            \
-            RD_CONFIG_SAFETY_(P)                                                             \
+        RD_CONFIG_BANK_(p, P), RD_CAT(p, _gain), RD_CAT(p, _gain_feasible),                  \
+            (rd_real_t)(RD_CAT(P, _GAIN_SIGN)), RD_CAT(P, _ACTIVATION_THRESHOLD_MPS2),       \
+            (unsigned int)(RD_CAT(P, _ACTIVATION_LAW)), RD_CAT(p, _bank_roll_stiffness),     \
+            RD_CAT(p, _bank_roll_damping), RD_CAT(P, _LTR_ON_LEVEL), RD_CAT(P, _LTR_OFF_LEVEL), \
+            (unsigned int)(RD_CAT(P, _MIN_ON_SAMPLES)), RD_CAT(P, _LTR_MGT_N),               \
+            RD_CONFIG_SAFETY_(P), (uint32_t)(RD_CAT(P, _TABLE_CRC32))                        \
     }
 
-/* The same for a header without gains (PREFIX_HAS_GAINS 0): estimator only, u = 0. */
-#define RD_CONFIG_NO_GAINS(p, P) RD_CONFIG_NO_GAINS_(p, P)
-#define RD_CONFIG_NO_GAINS_(p, P)                                                            \
+/* The same for a header without gains (PREFIX_HAS_GAINS 0), or to run the estimator alone:
+ * u = 0. It points at the five bank tables (the roll tables too), which PREFIX_BANK_CRC32
+ * covers. */
+/* cppcheck-suppress misra-c2012-2.5 ; deviation RD-D3 (docs/misra.md): interface macro */
+#define RD_CONFIG_NO_GAINS(p, P)                                                             \
     {                                                                                        \
         RD_CONFIG_BANK_(p, P), NULL, NULL, (rd_real_t)1, (rd_real_t)0,                       \
-            RD_ACTIVATION_ACCEL_THRESHOLD, NULL, NULL, (rd_real_t)0, (rd_real_t)0, 0u,       \
-            (rd_real_t)0, RD_CONFIG_SAFETY_(P)                                               \
+            RD_ACTIVATION_ACCEL_THRESHOLD, RD_CAT(p, _bank_roll_stiffness),                  \
+            RD_CAT(p, _bank_roll_damping), (rd_real_t)0, (rd_real_t)0, 0u, (rd_real_t)0,     \
+            RD_CONFIG_SAFETY_(P), (uint32_t)(RD_CAT(P, _BANK_CRC32))                         \
     }
 
 /* Initializers for rd_sliding_config from a header with PREFIX_HAS_SLIDING_MODE 1 (the
  * gain-scheduled table) and PREFIX_SM_HAS_ROBUST 1 (the robust one). Names they read:
  * PREFIX_SM_N_SPEEDS, p_sm_speed_mps, p_sm_inverse_speed, p_sm_s_row, p_sm_eq_row,
- * p_sm_switching_gain (robust: p_sm_robust_s_row[4], p_sm_robust_eq_row,
+ * p_sm_switching_gain_table (robust: p_sm_robust_s_row[4], p_sm_robust_eq_row,
  * PREFIX_SM_ROBUST_SWITCHING_GAIN), PREFIX_SM_BOUNDARY_LAYER, PREFIX_SM_BRAKE_FORCE_PER_INPUT,
  * PREFIX_SM_INTERP_INVERSE_SPEED. */
-#define RD_SLIDING_CONFIG(p, P) RD_SLIDING_CONFIG_(p, P)
-#define RD_SLIDING_CONFIG_(p, P)                                                             \
+/* cppcheck-suppress misra-c2012-2.5 ; deviation RD-D3 (docs/misra.md): interface macro */
+#define RD_SLIDING_CONFIG(p, P)                                                              \
     {                                                                                        \
-        RD_SLIDING_HEAD_(p, P), &p##_sm_s_row[0][0][0], &p##_sm_eq_row[0][0][0],             \
-            &p##_sm_switching_gain[0][0], (rd_real_t)0, 0u, RD_SLIDING_TAIL_(P)              \
+        RD_SLIDING_HEAD_(p, P), &(RD_CAT(p, _sm_s_row)[0][0][0]),                            \
+            &(RD_CAT(p, _sm_eq_row)[0][0][0]), &(RD_CAT(p, _sm_switching_gain_table)[0][0]), \
+            (rd_real_t)0, 0u, RD_SLIDING_TAIL_(P), (uint32_t)(RD_CAT(P, _SM_CRC32))          \
     }
-#define RD_SLIDING_CONFIG_ROBUST(p, P) RD_SLIDING_CONFIG_ROBUST_(p, P)
-#define RD_SLIDING_CONFIG_ROBUST_(p, P)                                                      \
+/* cppcheck-suppress misra-c2012-2.5 ; deviation RD-D3 (docs/misra.md): interface macro */
+#define RD_SLIDING_CONFIG_ROBUST(p, P)                                                       \
     {                                                                                        \
-        RD_SLIDING_HEAD_(p, P), p##_sm_robust_s_row, &p##_sm_robust_eq_row[0][0][0], NULL,   \
-            P##_SM_ROBUST_SWITCHING_GAIN, 1u, RD_SLIDING_TAIL_(P)                            \
+        RD_SLIDING_HEAD_(p, P), RD_CAT(p, _sm_robust_s_row),                                 \
+            &(RD_CAT(p, _sm_robust_eq_row)[0][0][0]), NULL,                                  \
+            RD_CAT(P, _SM_ROBUST_SWITCHING_GAIN), 1u, RD_SLIDING_TAIL_(P),                   \
+            (uint32_t)(RD_CAT(P, _SM_ROBUST_CRC32))                                          \
     }
+/* cppcheck-suppress misra-c2012-2.5 ; deviation RD-D3 (docs/misra.md): interface macro */
 #define RD_SLIDING_HEAD_(p, P)                                                               \
-    (unsigned int)(P##_SCHEMA_VERSION) + RD_HEADER_FITS_(P), (unsigned int)(P##_N_MODELS),   \
-        (unsigned int)(P##_SM_N_SPEEDS), p##_sm_speed_mps, p##_sm_inverse_speed
+    (unsigned int)(RD_CAT(P, _SCHEMA_VERSION)) + RD_HEADER_FITS_(P),                         \
+        (unsigned int)(RD_CAT(P, _N_MODELS)), (unsigned int)(RD_CAT(P, _SM_N_SPEEDS)),       \
+        RD_CAT(p, _sm_speed_mps), RD_CAT(p, _sm_inverse_speed)
+/* cppcheck-suppress misra-c2012-2.5 ; deviation RD-D3 (docs/misra.md): interface macro */
 #define RD_SLIDING_TAIL_(P)                                                                  \
-    P##_SM_BOUNDARY_LAYER, P##_SM_BRAKE_FORCE_PER_INPUT, (unsigned int)(P##_SM_INTERP_INVERSE_SPEED)
+    RD_CAT(P, _SM_BOUNDARY_LAYER), RD_CAT(P, _SM_BRAKE_FORCE_PER_INPUT),                     \
+        (unsigned int)(RD_CAT(P, _SM_INTERP_INVERSE_SPEED))
 
 #ifdef __cplusplus
 }

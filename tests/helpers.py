@@ -111,3 +111,27 @@ def load_errors(p: Path) -> list[str]:
         load_spec(p)
     assert ei.value.exit_code == 2
     return [q.format() for q in ei.value.problems]
+
+
+def restamp_crcs(files: dict[str, str], prefix: str) -> dict[str, str]:
+    """``files`` (C artifacts of one unit, ``{rel: text}``) with every CRC-32 they state (the
+    ``#define`` in N.h, the guard in N.c) recomputed from the unit's tables (N.c, or N.h when
+    header-only): a table value moved as another machine's noise moves it, with the CRC that
+    such a run writes. Other files are returned as they are."""
+    from rolldesign.emit.golden import _COMMENT_RE, code_crcs, code_tables
+    from rolldesign.emit.tablecrc import c_hex32, group_crcs
+
+    c_files = [r for r in files if r.endswith((".h", ".c"))]
+    if not c_files:
+        return dict(files)
+    holder = next((r for r in c_files if r.endswith(".c")), None) or next(r for r in c_files if r.endswith(".h"))
+    crcs = group_crcs(code_tables(_COMMENT_RE.sub("", files[holder]), prefix))
+    out = dict(files)
+    for rel in c_files:
+        text = out[rel]
+        for macro, (_, value) in code_crcs(_COMMENT_RE.sub("", text)).items():
+            new = c_hex32(crcs[macro[len(prefix) + 1:]])
+            text = text.replace(f"{macro} {value}", f"{macro} {new}")
+            text = text.replace(f"{macro} != {value}", f"{macro} != {new}")
+        out[rel] = text
+    return out

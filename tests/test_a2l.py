@@ -23,7 +23,7 @@ from rolldesign.emit.a2l import emit_a2l
 from rolldesign.spec.schema import Bisection
 
 from .helpers import ROOT, design_for
-from .test_runtime_support import ARM_FLAGS, EXAMPLES, RUNTIME, RUNTIME_C, in_ci, require_tool
+from .test_runtime_support import ARM_FLAGS, EXAMPLES, RUNTIME, RUNTIME_C, in_ci, require_tool, run
 
 SPECS = ("mmst_table2", "lmi_bus", "mmst_table2_hardened")
 # A 2 x 2 grid (k varies: the tables are blocks over the models, not curves), double tables and
@@ -146,13 +146,22 @@ def strict_parse(path: Path) -> dict:
 
 
 # --------------------------------------------------------------------------- the header, read independently
-_DECL = re.compile(r"static const ([\w ]+?) (\w+)((?:\[\w+\])+) = \{(.*?)\};", re.S)
+# A table definition: `static const` in a header-only N.h, `const .. N_CALIB_SECTION` in N.c (split).
+_DECL = re.compile(r"(?:static )?const ([\w ]+?) (\w+)((?:\[\w+\])+)(?: \w+)? = \{(.*?)\};", re.S)
 _DEFINE = re.compile(r"^#define (\w+) (.+)$", re.M)
 _LIT = re.compile(r"[-+]?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?[fF]?")
 
 
 def _value(tok: str) -> float:
+    if tok[-1] in "uU":  # an unsigned count (8u)
+        return float(_int(tok))
     return float(np.float32(tok[:-1])) if tok[-1] in "fF" else float(tok)
+
+
+def _int(tok: str) -> int:
+    """A C integer literal: decimal digits, an optional u suffix (the header's counts are 8u)."""
+    assert re.fullmatch(r"\d+[uU]?", tok), tok
+    return int(tok.rstrip("uU"))
 
 
 def read_header(text: str) -> tuple[dict, dict]:
@@ -161,7 +170,7 @@ def read_header(text: str) -> tuple[dict, dict]:
     tables = {}
     for m in _DECL.finditer(text):
         ctype, name, dims, body = m.groups()
-        dims = [int(defines.get(x, x)) for x in re.findall(r"\[(\w+)\]", dims)]
+        dims = [_int(defines.get(x, x)) for x in re.findall(r"\[(\w+)\]", dims)]
         body = re.sub(r"/\*.*?\*/", "", body, flags=re.S)
         tables[name] = (ctype, dims, [_value(t) for t in _LIT.findall(body)])
     return tables, defines
@@ -191,7 +200,9 @@ def emitted(tmp_path_factory):
         for rel, text in files.items():
             (d / Path(rel).name).write_text(text)
         spec = yaml.safe_load((ROOT / "specs" / f"{name}.yaml").read_text())
-        out[case] = (d / f"{name}.a2l", files[f"{name}/{name}.h"], json.loads(files[f"{name}/{name}.json"]), spec)
+        # the header's text and, with the split layout, the tables' N.c after it (read_header reads both)
+        c_text = files[f"{name}/{name}.h"] + files.get(f"{name}/{name}.c", "")
+        out[case] = (d / f"{name}.a2l", c_text, json.loads(files[f"{name}/{name}.json"]), spec)
     return out
 
 
@@ -222,7 +233,7 @@ def test_every_object_is_a_header_symbol_with_its_type_and_dims(emitted, case):
         if name in defines:  # a #define: a VALUE of the table type (a float literal) or ULONG
             assert o["_type"] == "Characteristic" and o["characteristic_type"] == "Value", name
             lit = defines[name].strip("()")
-            assert dtype == ASAP2_TYPE["ULONG" if re.fullmatch(r"\d+", lit) else real], name
+            assert dtype == ASAP2_TYPE["ULONG" if re.fullmatch(r"\d+u", lit) else real], name
             assert o["symbol_link"] is None and o["annotation"], name  # no storage: said so
             continue
         ctype, dims, values = tables[name]
@@ -282,7 +293,7 @@ def test_a2l_numbers_are_the_header_and_json_numbers(emitted, case):
     p = path.stem
     objs = _objects(strict_parse(path))
     tables, defines = read_header(header)
-    n = int(defines[f"{p.upper()}_N_MODELS"])
+    n = _int(defines[f"{p.upper()}_N_MODELS"])
     hs = tables[f"{p}_bank_cg_height_m"][2]
     axis = objs[f"{p}_bank_cg_height_m"]
     # the CG-height axis: the header's table, the JSON grid, rounded to float32 as the header is
@@ -360,17 +371,24 @@ def test_the_parser_rejects_a_broken_a2l(emitted, tmp_path):
 
 
 # --------------------------------------------------------------------------- the address update
-def _arm_elf(tmp: Path, sources: list, includes: list, *, gc: bool) -> Path:
+def _arm_elf(tmp: Path, sources: list, includes: list, *, gc: bool, defines: tuple = ()) -> Path:
     """A linked Cortex-M4 image with DWARF (-g); ``gc``: drop unreferenced sections, as a firmware
     build does (a dropped object keeps its DWARF entry, at address 0)."""
     require_tool("arm-none-eabi-gcc")
     elf = tmp / "fw.elf"
     gc_flags = ["-ffunction-sections", "-fdata-sections", "-Wl,--gc-sections"] if gc else []
-    cmd = ["arm-none-eabi-gcc", *ARM_FLAGS, "-g", *(f"-I{i}" for i in includes), "--specs=nano.specs",
+    cmd = ["arm-none-eabi-gcc", *ARM_FLAGS, "-g", *defines, *(f"-I{i}" for i in includes), "--specs=nano.specs",
            "--specs=nosys.specs", *gc_flags, *sources, "-o", elf]
     p = subprocess.run([str(c) for c in cmd], capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr
     return elf
+
+
+def _table_sources(a2l: Path) -> list[Path]:
+    """N.c beside N.a2l (output.c_layout: split, the default): the tables' definitions; none for a
+    header-only header."""
+    c = a2l.with_suffix(".c")
+    return [c] if c.exists() else []
 
 
 def _symbols(elf: Path) -> dict[str, tuple[int, int]]:
@@ -407,7 +425,7 @@ def test_update_from_a_cortex_m_elf_fills_in_every_table(emitted, case, tmp_path
     refs = ", ".join(f"(const void *){t}" for t in sorted(tables))
     src.write_text(f'#include "{p}.h"\nconst void *const keep_tables[] = {{ {refs} }};\n'
                    "int main(void) { return 0; }\n")
-    elf = _arm_elf(tmp_path, [src], [path.parent], gc=False)
+    elf = _arm_elf(tmp_path, [src, *_table_sources(path)], [path.parent], gc=False)
     before = _objects(strict_parse(path))
     after = _objects(_update(path, elf, tmp_path / "updated.a2l"))
     syms = _symbols(elf)
@@ -419,17 +437,27 @@ def test_update_from_a_cortex_m_elf_fills_in_every_table(emitted, case, tmp_path
 
 def test_update_from_the_example_firmware_and_the_runtime_config(emitted, tmp_path):
     """runtime/examples' Cortex-M firmware (the reference runtime and its rd_config): the tables it
-    uses get their addresses; a table it does not use is not in the image and is dropped. The
-    #define constants become addressable as the ANNOTATION of each says: linked to the member of
-    the firmware's rd_config object (``car_config`` in the example)."""
+    uses get their addresses. Header-only: a table it does not use is not in the image and is
+    dropped. Split (mmst_table2.c): the tables are placed together in a calibration section
+    (MMST_TABLE2_CALIB_SECTION), which --gc-sections keeps or drops as a whole, so that every
+    table is in the image with its address (compiled with -fdata-sections and no section, an
+    unused table would be dropped from the image but keep its DWARF entry: a2ltool would give
+    it address 0). The #define constants become addressable as the ANNOTATION of each says:
+    linked to the member of the firmware's rd_config object (``car_config`` in the example)."""
     path, *_ = emitted["mmst_table2"]
-    elf = _arm_elf(tmp_path, [RUNTIME_C, EXAMPLES / "rollover_controller.c", EXAMPLES / "firmware_main.c"],
-                   [RUNTIME, EXAMPLES, path.parent], gc=True)
+    split = bool(_table_sources(path))
+    calib = ('-DMMST_TABLE2_CALIB_SECTION=__attribute__((section(".calib")))',) if split else ()
+    elf = _arm_elf(tmp_path, [RUNTIME_C, EXAMPLES / "rollover_controller.c", EXAMPLES / "firmware_main.c",
+                              *_table_sources(path)], [RUNTIME, EXAMPLES, path.parent], gc=True, defines=calib)
     syms = _symbols(elf)
     before = _objects(strict_parse(path))
     after = _objects(_update(path, elf, tmp_path / "updated.a2l"))
     assert "mmst_table2_gain" in after and "mmst_table2_bank_cg_height_m" in after
     assert set(after) == {n for n in before if n in syms}
+    assert ("mmst_table2_gain_peak_ltr" in after) == split  # (runtime/examples does not read it)
+    if split:  # every table in the calibration section
+        heads = run([require_tool("arm-none-eabi-objdump"), "-t", elf]).stdout
+        assert all(re.search(rf"\s\.calib\s+\w+\s+{n}$", heads, re.M) for n in after), heads[-2000:]
     for name, o in after.items():
         assert o["address"] == syms[name][0] != 0, name
         assert _without_address(o) == _without_address(before[name]), name

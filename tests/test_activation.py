@@ -213,6 +213,7 @@ def test_roll_ltr_cannot_be_ridden_below_threshold(plants):
 
 
 # --------------------------------------------------------------------------- bisection
+@pytest.mark.slow
 def test_bisection_with_roll_ltr():
     """tune_gains with the law: the gains hold the limit over the design set under roll_ltr
     (re-simulated with the reference), the default-law gains of the same spec differ."""
@@ -296,6 +297,7 @@ def test_sampled_controllers_use_the_bank_roll_rate(kind):
 
 
 # --------------------------------------------------------------------------- artifacts
+@pytest.mark.slow
 def test_artifacts_carry_the_law_and_classify_every_number():
     """Header and JSON of a roll_ltr design: the law's constants, each new number with a noise
     class (as tests/test_golden.py asserts for the bundled specs)."""
@@ -313,8 +315,8 @@ def test_artifacts_carry_the_law_and_classify_every_number():
     name = d.spec.name
     h, j = files[f"{name}/{name}.h"], json.loads(files[f"{name}/{name}.json"])
     P = name.upper()
-    for line in (f"#define {P}_ACTIVATION_LAW 1", f"#define {P}_LTR_ON_LEVEL 0.55f",
-                 f"#define {P}_LTR_OFF_LEVEL 0.35f", f"#define {P}_MIN_ON_SAMPLES 250",
+    for line in (f"#define {P}_ACTIVATION_LAW 1u\n", f"#define {P}_LTR_ON_LEVEL 0.55f",
+                 f"#define {P}_LTR_OFF_LEVEL 0.35f", f"#define {P}_MIN_ON_SAMPLES 250u\n",
                  f"#define {P}_LTR_MGT_N 19129.5f"):
         assert line in h, line
     a = j["gains"]["activation"]
@@ -331,5 +333,5 @@ def test_artifacts_carry_the_law_and_classify_every_number():
     # the default law: the same constants, zeros for the unused levels
     d0 = design_for("mmst_table2", no_sliding=True)
     h0 = emit_all(d0)[f"{name}/{name}.h"]
-    assert f"#define {P}_ACTIVATION_LAW 0" in h0 and f"#define {P}_MIN_ON_SAMPLES 0" in h0
+    assert f"#define {P}_ACTIVATION_LAW 0u\n" in h0 and f"#define {P}_MIN_ON_SAMPLES 0u\n" in h0
     assert [e.gain for e in d0.gains.entries] != [e.gain for e in d.gains.entries]

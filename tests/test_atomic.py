@@ -350,6 +350,7 @@ def last_event(trace: Path) -> tuple[str, int]:
 
 
 @pytest.mark.skipif(not LINUX, reason="the atomic directory exchange is Linux-specific (renameat2)")
+@pytest.mark.slow
 def test_sigkill_at_random_points_of_a_write_loop(tmp_path):
     """Kill a process that rewrites the pair in a loop at random instants, many times: the pair on
     disk is always complete and from one version (the last finished or the next), and nothing
@@ -420,6 +421,7 @@ SYNTH_DRIVER = textwrap.dedent(r"""
 
 
 @pytest.mark.skipif(not LINUX, reason="the atomic directory exchange is Linux-specific (renameat2)")
+@pytest.mark.slow
 def test_sigkill_during_rolldesign_synth(tmp_path):
     """`rolldesign synth` in a subprocess, SIGKILLed after a random step of its write (or at a
     random instant): the artifacts are the previous ones or the new ones, byte for byte."""
@@ -435,7 +437,7 @@ def test_sigkill_during_rolldesign_synth(tmp_path):
     ls = load_spec(spec)
     new = as_tree(emit_all(design(ls.spec, source_name=ls.source_name)))
     assert new != old
-    # The write's checkpoints: one "prepare" per file of the unit (.h, .json, .a2l), then the commit.
+    # The write's checkpoints: one "prepare" per file of the unit (.h, .c, .json, .a2l), then the commit.
     events = ["prepare"] * sum("/" in rel for rel in new) + ["prepared", "commit", "swap", "committed"]
     last = len(events) - 1  # after "committed": the new unit is in place
     # Kill after step k of the write (a jittered instant after it), or at a random instant (None).

@@ -33,7 +33,8 @@ from rolldesign.design.estimator import run_bank
 
 from .test_runtime import _roll_design, _roll_python, _trace
 from .test_runtime_support import (
-    ARM_FLAGS, RUNTIME, RUNTIME_C, WARN, bundled_design, proportional_reference, require_tool, run, write_header,
+    ARM_FLAGS, RUNTIME, RUNTIME_C, WARN, bundled_design, c_sources, proportional_reference, require_tool, run,
+    write_header,
 )
 
 CM = RUNTIME / "test" / "cortex_m"
@@ -121,7 +122,8 @@ def build_target(inputs: Inputs, out: Path, *, opt: str, defines: tuple[str, ...
     run([cc, *WARN, *TARGET_FLAGS, opt, f"-DFW_ICOUNT_SHIFT={ICOUNT_SHIFT}", *defines, *_includes(inputs),
          "-fstack-usage",
          "-T", CM / "link.ld", "-nostartfiles", "--specs=nano.specs", "-Wl,--gc-sections",
-         CM / "startup.c", CM / "target.c", CM / "main.c", RUNTIME_C, "-o", elf], cwd=out)
+         CM / "startup.c", CM / "target.c", CM / "main.c", RUNTIME_C, *c_sources(*inputs.include_dirs), "-o", elf],
+        cwd=out)
     return elf
 
 
@@ -130,7 +132,8 @@ def build_host(inputs: Inputs, out: Path) -> Path:
     cc = require_tool("gcc")
     out.mkdir(parents=True, exist_ok=True)
     exe = out / "fw_host"
-    run([cc, *WARN, "-O2", *FP_FLAGS, *_includes(inputs), CM / "host.c", CM / "main.c", RUNTIME_C, "-o", exe])
+    run([cc, *WARN, "-O2", *FP_FLAGS, *_includes(inputs), CM / "host.c", CM / "main.c", RUNTIME_C,
+         *c_sources(*inputs.include_dirs), "-o", exe])
     return exe
 
 
@@ -223,6 +226,7 @@ def host_output(inputs, tmp_path_factory) -> str:
 
 
 @pytest.mark.parametrize("opt", ["-O2", "-Os"])
+@pytest.mark.slow
 def test_cortex_m4_on_qemu_equals_host_and_python(opt, inputs, host_output, tmp_path):
     """Every line of the emulated Cortex-M4F (selection, brake-force bits, statuses) equals the
     host build's, and both equal the float32 Python reference, for both activation laws on two
@@ -279,6 +283,7 @@ def _exec_trace_counts(elf: Path, log: Path) -> list[int]:
     return counts
 
 
+@pytest.mark.slow
 def test_instruction_count_is_qemus_exec_trace(tmp_path):
     """The per-step instruction figures of target.c (SysTick under -icount) are QEMU's own count
     of the instructions rd_step executes, entry to return: on 40 samples of each trace, with

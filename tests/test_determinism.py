@@ -32,7 +32,7 @@ def synth(cwd: Path, specs: list[str], out: str, **env: str) -> None:
 
 def artifacts(out: Path) -> dict[str, bytes]:
     files = {p.relative_to(out).as_posix(): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
-    assert sorted(files) == sorted(f"{n}/{n}.{ext}" for n in SPECS for ext in ("h", "json", "a2l"))
+    assert sorted(files) == sorted(f"{n}/{n}.{ext}" for n in SPECS for ext in ("h", "c", "json", "a2l"))
     return files
 
 

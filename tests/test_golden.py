@@ -40,6 +40,12 @@ def built():
     return out
 
 
+def _tables_rel(files: dict, name: str) -> str:
+    """The artifact that defines the tables: N/N.c (output.c_layout: split, the default) or
+    N/N.h (header_only)."""
+    return f"{name}/{name}.c" if f"{name}/{name}.c" in files else f"{name}/{name}.h"
+
+
 def _floats(o, path=""):
     if isinstance(o, dict):
         for k in sorted(o):
@@ -56,9 +62,12 @@ def test_every_number_has_an_allowance(built, name):
     files, model = built[name]
     paths = set(_floats(json.loads(files[f"{name}/{name}.json"])))
     assert paths and not [p for p in sorted(paths) if model.for_json(p) is None]
-    code = _COMMENT_RE.sub("", files[f"{name}/{name}.h"])
-    symbols = {_strip_prefix(lit.symbol, name) for lit in _code_literals(code) if lit.value is not None}
-    assert symbols and not [s for s in sorted(symbols) if model.for_symbol(s) is None]
+    symbols = set()
+    for rel in {f"{name}/{name}.h", _tables_rel(files, name)}:
+        code = _COMMENT_RE.sub("", files[rel])
+        symbols |= {_strip_prefix(lit.symbol, name) for lit in _code_literals(code) if lit.value is not None}
+    assert {"bank_ad", "sample_time_s"} <= symbols
+    assert not [s for s in sorted(symbols) if model.for_symbol(s) is None]
 
 
 # --------------------------------------------------------------------------- changes of meaning
@@ -85,14 +94,16 @@ def test_a_gain_moved_by_one_bisection_tolerance_is_caught(built):
     c = _judge(built, name, "json", _json_edit(files[f"{name}/{name}.json"], bump))
     assert not c.same and [m.where for m in c.moved] == ["gains.entries[3].gain"]
     assert c.moved[0].kind == "bisection" and "x its allowance" in c.moved[0].text()
-    # the same in the header's gain table
-    h = files[f"{name}/{name}.h"]
+    # the same in the C gain table (N.c, or N.h when header-only)
+    rel = _tables_rel(files, name)
+    h = files[rel]
     gain = json.loads(files[f"{name}/{name}.json"])["gains"]["entries"][3]["gain"]
     lit = c_float(gain, "float")
     i = h.index("_gain[MMST_TABLE2_N_MODELS]")
     j = h.index(lit, i)
-    c = _judge(built, name, "h", h[:j] + c_float(gain + tol, "float") + h[j + len(lit):])
+    c = compare(rel, h[:j] + c_float(gain + tol, "float") + h[j + len(lit):], h, model)
     assert not c.same and c.moved[0].where.endswith("mmst_table2_gain") and c.moved[0].kind == "bisection"
+    assert "TABLE_CRC32" in c.structure  # and the file's CRC no longer matches its tables
 
 
 def test_a_changed_spec_value_is_caught(built):
@@ -144,12 +155,16 @@ def test_structure_and_printed_numbers(built):
     assert _judge(built, name, "h", h.replace("mmst_table2_bank_bd", "mmst_table2_bank_b", 1)).structure
     # an integer (a dimension)
     assert _judge(built, name, "h", h.replace("MMST_TABLE2_N_MODELS 8", "MMST_TABLE2_N_MODELS 9")).structure
-    # a number printed rounded in a comment: one unit of its last digit is noise, two are not
-    m = re.search(r"peak \|LTR\| (\d\.\d{4})", h)
+    # a number printed rounded in a comment (the gain table's): one unit of its last digit is
+    # noise, two are not
+    files, model = built[name]
+    rel = _tables_rel(files, name)
+    t = files[rel]
+    m = re.search(r"peak \|LTR\| (\d\.\d{4})", t)
     x = m.group(1)
     for step, same in ((1, True), (2, False)):
         y = f"{float(x) + step * 1e-4:.4f}"
-        c = _judge(built, name, "h", h[:m.start(1)] + y + h[m.end(1):])
+        c = compare(rel, t[:m.start(1)] + y + t[m.end(1):], t, model)
         assert c.structure is None and c.same == same, (x, y, c)
 
 
@@ -176,6 +191,7 @@ def _synth_under(coretype: str, out: Path) -> tuple[int, str]:
     return p.returncode, p.stdout + p.stderr
 
 
+@pytest.mark.slow
 def test_artifacts_of_other_cpu_kernels_mean_the_same(built, tmp_path):
     """Every OpenBLAS kernel this CPU can run gives artifacts that `check` accepts against the
     committed generated/, while their bytes do differ for some (the test is not vacuous)."""
@@ -204,6 +220,7 @@ def test_artifacts_of_other_cpu_kernels_mean_the_same(built, tmp_path):
     print(f"\nkernels run: {ran}; files that differ in bytes but not in meaning: {len(differed)}")
 
 
+@pytest.mark.slow
 def test_check_passes_under_another_kernel():
     env = dict(os.environ, OPENBLAS_CORETYPE="Prescott")
     env.pop("OPENBLAS_L2_SIZE", None)
@@ -267,9 +284,9 @@ def test_a2l_changes_of_meaning_are_caught(built):
 
     assert judge(text).same
     # the gain's upper limit (design.bisection.gain_max) moved by one ulp
-    lim = "mmst_table2_cm_gain 0.0 5000.0"
+    lim = "mmst_table2_cm_n_per_mps2 0.0 5000.0"
     assert text.count(lim) == 1
-    moved = text.replace(lim, f"mmst_table2_cm_gain 0.0 {float(np.nextafter(5000.0, 1e4))!r}")
+    moved = text.replace(lim, f"mmst_table2_cm_n_per_mps2 0.0 {float(np.nextafter(5000.0, 1e4))!r}")
     c = judge(moved)
     assert c.structure is None and [m.where.split(": ")[1] for m in c.moved] == ["characteristic.gain"]
     assert c.moved[0].kind == "exact"
@@ -289,6 +306,7 @@ def test_a2l_changes_of_meaning_are_caught(built):
         assert c.structure and not c.same, (old, c)
 
 
+@pytest.mark.slow
 def test_check_covers_the_a2l(tmp_path):
     out = tmp_path / "gen"
     spec = str(ROOT / "specs" / "mmst_table2.yaml")
@@ -297,11 +315,11 @@ def test_check_covers_the_a2l(tmp_path):
     a2l = out / "mmst_table2" / "mmst_table2.a2l"
     good = a2l.read_text()
     assert "ASAP2_VERSION 1 71" in good
-    a2l.write_text(good.replace("mmst_table2_cm_gain 0.0 5000.0", "mmst_table2_cm_gain 0.0 5000.5"))
+    a2l.write_text(good.replace("mmst_table2_cm_n_per_mps2 0.0 5000.0", "mmst_table2_cm_n_per_mps2 0.0 5000.5"))
     r = CliRunner().invoke(app, ["check", spec, "--out", str(out)])
     assert r.exit_code == 1
     assert f"stale: {a2l} (differs:" in r.output and "characteristic.gain: 5000.5 -> 5000.0" in r.output
-    assert "1 of 3 artifacts stale" in r.output
+    assert f"1 of {len(list(a2l.parent.iterdir()))} artifacts stale" in r.output
     a2l.write_text(good)
     r = CliRunner().invoke(app, ["check", spec, "--out", str(out)])
     assert r.exit_code == 0, r.output

@@ -377,6 +377,7 @@ def test_any_name_is_a_safe_c_identifier_and_file_name_or_an_error(name):
 REDUCED = list(single_mutations(BASES["reduced"]))
 
 
+@pytest.mark.slow
 def test_every_single_mutation_through_validate_and_synth(tmp_path):
     """`validate` exits 0 or 2; `synth --out` exits 0 with both files, or 2/3 writing nothing."""
     runner = CliRunner()
@@ -399,7 +400,7 @@ def test_every_single_mutation_through_validate_and_synth(tmp_path):
         elif s.exit_code == 0:
             n = doc["name"]
             assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()) == [
-                f"{n}/{n}.a2l", f"{n}/{n}.h", f"{n}/{n}.json"]
+                f"{n}/{n}.a2l", f"{n}/{n}.c", f"{n}/{n}.h", f"{n}/{n}.json"]
         else:
             assert s.exit_code == 3 and "[estimator]" in s.output and "grid point h=" in s.output, (label, s.output)
             assert not out.exists()

@@ -323,11 +323,13 @@ def test_windows_device_names_are_rejected(name):
 
 
 def test_names_colliding_after_upper_casing_are_rejected(tmp_path):
+    # Names are lower case (issue 13, item 4): the upper-case one is refused at load, before the
+    # two could collide (tests/test_c_names.py has the rest of the naming rule).
     a = reduced(tmp_path, file="a.yaml")
     b = tmp_path / "b.yaml"
     b.write_text(a.read_text().replace("name: mmst_table2", "name: MMST_table2"))
     r = cli("synth", a, b, "--out", tmp_path / "out")
-    assert r.exit_code == 2 and "collide once upper-cased" in r.output
+    assert r.exit_code == 2 and "name: must be lower case" in r.output and "'mmst_table2'" in r.output, r.output
     assert not (tmp_path / "out").exists()
 
 
@@ -537,8 +539,9 @@ def test_stale_check_shows_a_short_diff_and_a_command_that_fixes_it(tmp_path, mo
     assert any(l.startswith("@@") for l in lines)
     assert any(l.startswith("+") and "1.52" in l for l in lines)  # the JSON's vehicle.track_width_m
     assert f"stale: {out}/mmst_table2/mmst_table2.a2l (differs:" in lines  # (it carries the spec hash)
-    assert len(lines) <= 3 * (40 + 2 + 23) + 1  # each diff cut at 40 lines, at most 22 reason lines
-    assert lines[-1].startswith("3 of 3 artifacts stale; regenerate with: ")
+    assert f"stale: {out}/mmst_table2/mmst_table2.c (differs:" in lines  # (the tables: the hash too)
+    assert len(lines) <= 4 * (40 + 2 + 23) + 1  # each diff cut at 40 lines, at most 22 reason lines
+    assert lines[-1].startswith("4 of 4 artifacts stale; regenerate with: ")
     cmd = shlex.split(lines[-1].split("regenerate with: ", 1)[1])
     assert cmd == ["rolldesign", "synth", str(spec), "--out", str(out)]
     assert cli(*cmd[1:]).exit_code == 0
@@ -551,7 +554,7 @@ def test_stale_check_with_default_specs_suggests_plain_synth(tmp_path, monkeypat
     reduced(tmp_path / "specs", file="car.yaml")
     r = cli("check")
     assert r.exit_code == 1 and "(missing)" in r.output
-    assert r.output.splitlines()[-1] == "3 of 3 artifacts stale; regenerate with: rolldesign synth"
+    assert r.output.splitlines()[-1] == "4 of 4 artifacts stale; regenerate with: rolldesign synth"
     assert cli("synth").exit_code == 0 and cli("check").exit_code == 0
 
 
@@ -560,14 +563,20 @@ def emitted(tmp_path_factory):
     from rolldesign.design.compose import design
     from rolldesign.emit import emit_all
 
-    ls = load_spec_text(spec_text("mmst_table2", no_design=True, no_sliding=True), "car.yaml")
+    # header-only: the header holds the tables and the macros these tests edit
+    ls = load_spec_text(spec_text("mmst_table2", overrides={"output": {"c_layout": "header_only"}}, no_design=True,
+                                  no_sliding=True), "car.yaml")
     return emit_all(design(ls.spec, source_name="car.yaml"))
 
 
 def _on_disk(tmp_path: Path, files: dict[str, str], rel: str, edit) -> Path:
+    from .helpers import restamp_crcs
+
+    # the edited header with the tables' CRC its edited tables give (as another machine writes it)
+    edited = restamp_crcs({rel: edit(files[rel])}, "mmst_table2")[rel]
     for r, text in files.items():
         (tmp_path / r).parent.mkdir(parents=True, exist_ok=True)
-        (tmp_path / r).write_text(edit(text) if r == rel else text)
+        (tmp_path / r).write_text(edited if r == rel else text)
     return tmp_path
 
 
@@ -647,19 +656,28 @@ def test_rtol_via_the_cli(tmp_path):
     spec = reduced(tmp_path)
     out = tmp_path / "gen"
     assert cli("synth", spec, "--out", out).exit_code == 0
-    h = out / HEADER
     import numpy as np
 
     from rolldesign.emit.cformat import c_float
 
-    x = _first_float_literal(h.read_text())  # a ZOH literal: the next float32 is noise, two ulps are not
+    from .helpers import restamp_crcs
+
+    # the tables (mmst_table2.c, the default split layout) and the header that states their CRC
+    h, c = out / HEADER, out / HEADER.replace(".h", ".c")
+    x = _first_float_literal(c.read_text())  # a ZOH literal: the next float32 is noise, two ulps are not
     one_ulp = c_float(float(np.nextafter(np.float32(x[:-1]), np.float32(2))), "float")
     two_ulps = c_float(float(np.nextafter(np.nextafter(np.float32(x[:-1]), np.float32(2)), np.float32(2))), "float")
-    text = h.read_text()
-    h.write_text(text.replace(x, two_ulps, 1))
+    text = {HEADER: h.read_text(), "c": c.read_text()}
+
+    def write(lit):  # the moved table, and the CRCs (in both files) that it gives
+        unit = restamp_crcs({HEADER: text[HEADER], str(c): text["c"].replace(x, lit, 1)}, "mmst_table2")
+        h.write_text(unit[HEADER])
+        c.write_text(unit[str(c)])
+
+    write(two_ulps)
     r = cli("check", spec, "--out", out)
     assert r.exit_code == 1 and "mmst_table2_bank_ad" in r.output and "(closed_form)" in r.output
-    h.write_text(text.replace(x, one_ulp, 1))
+    write(one_ulp)
     assert cli("check", spec, "--out", out).exit_code == 0
     assert cli("check", spec, "--out", out, "--exact").exit_code == 1
     assert cli("check", spec, "--out", out, "--rtol", "1e-5").exit_code == 0

@@ -229,7 +229,7 @@ def test_7_8_the_emitters_refuse_underflow_and_oversized_counts():
         c_float(1e-50, "float")
     with pytest.raises(ValueError, match="underflows float"):
         c_float(1e-40, "float")  # a subnormal float32
-    assert c_count(2**31 - 1) == "2147483647"
+    assert c_count(2**31 - 1) == "2147483647u"  # unsigned, as the runtime stores counts
     for n in (2**31, -1, 10**33):
         with pytest.raises(ValueError, match="does not fit a 32-bit int"):
             c_count(n)
@@ -429,6 +429,7 @@ def test_13_sigint_before_the_write_exits_130_with_one_line_and_writes_nothing(t
 
 
 @pytest.mark.skipif(not LINUX, reason="signals and the directory exchange")
+@pytest.mark.slow
 def test_13_sigint_between_the_swaps_is_deferred_until_every_unit_is_new(tmp_path):
     a, b = _two_reduced_specs(tmp_path)
     out = tmp_path / "out"
@@ -445,6 +446,7 @@ def test_13_sigint_between_the_swaps_is_deferred_until_every_unit_is_new(tmp_pat
 
 
 @pytest.mark.skipif(not LINUX, reason="signals")
+@pytest.mark.slow
 def test_13_sigint_during_the_design_exits_130(tmp_path):
     p = tmp_path / "x.yaml"
     p.write_text(spec_text("mmst_table2"))

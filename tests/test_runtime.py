@@ -31,11 +31,12 @@ import scipy.linalg
 import scipy.signal
 
 from rolldesign.emit.cformat import c_float
+from rolldesign.emit.tablecrc import c_hex32, group_crcs
 from rolldesign.design.estimator import run_bank
 from rolldesign.model.vehicle import RollParams, single_track, yaw_moment_input
 
 from .test_runtime_support import (
-    ARM_FLAGS, EXAMPLES, RUNTIME, RUNTIME_C, WARN, WARN_CXX, build_runtime_lib, gain_table,
+    ARM_FLAGS, EXAMPLES, RUNTIME, RUNTIME_C, WARN, WARN_CXX, build_runtime_lib, c_sources, gain_table,
     bundled_design, make_design, open_loop_trace, proportional_reference, require_tool, run, spec_dict,
     with_infeasible, write_header,
 )
@@ -66,19 +67,23 @@ HOST_COMPILERS = [("gcc", False), ("clang", False), ("g++", True)]
 
 
 @pytest.mark.parametrize("cc,cxx", HOST_COMPILERS, ids=[c for c, _ in HOST_COMPILERS])
+@pytest.mark.slow
 def test_host_compile_matrix_example_and_contract(cc, cxx, gen, tmp_path):
     """Runtime + the minimal example + the contract test compile warning-free (-Werror) with
     each host compiler, and run: the contract test passes, the example prints one line per
     sample with the selection in range."""
     exe = require_tool(cc)
     inc = [RUNTIME, EXAMPLES, gen / "mmst_table2"]
-    contract = _compile_host(exe, tmp_path / "contract", [RUNTIME / "test" / "rd_contract_test.c", RUNTIME_C], inc,
+    tables = c_sources(gen / "mmst_table2")  # mmst_table2.c (split layout), or nothing
+    contract = _compile_host(exe, tmp_path / "contract", [RUNTIME / "test" / "rd_contract_test.c", RUNTIME_C,
+                                                          *tables], inc,
                              cxx=cxx, extra=['-DRD_TEST_HEADER="mmst_table2.h"', "-DRD_TEST_P=mmst_table2",
                                              "-DRD_TEST_PU=MMST_TABLE2"])
     p = run([contract])
     assert re.search(r"rd_contract_test: \d+ checks, 0 failed", p.stdout), p.stdout
     example = _compile_host(exe, tmp_path / "example",
-                            [EXAMPLES / "host_main.c", EXAMPLES / "rollover_controller.c", RUNTIME_C], inc, cxx=cxx)
+                            [EXAMPLES / "host_main.c", EXAMPLES / "rollover_controller.c", RUNTIME_C, *tables], inc,
+                            cxx=cxx)
     p = subprocess.run([example], input="0.1 0.0\n6.0 0.01\n-7.5 -0.02\n", capture_output=True, text=True, check=True)
     lines = [ln.split() for ln in p.stdout.splitlines()]
     assert len(lines) == 3 and all(0 <= int(ln[0]) < 8 for ln in lines)
@@ -93,7 +98,7 @@ def test_double_build_compiles_with_every_host_compiler(tmp_path):
     for cc, cxx in HOST_COMPILERS:
         exe = require_tool(cc)
         _compile_host(exe, tmp_path / f"ex_{cc}", [EXAMPLES / "host_main.c", EXAMPLES / "rollover_controller.c",
-                                                   RUNTIME_C], [RUNTIME, EXAMPLES, h.parent], cxx=cxx,
+                                                   RUNTIME_C, *c_sources(h)], [RUNTIME, EXAMPLES, h.parent], cxx=cxx,
                       extra=["-DRD_REAL_IS_DOUBLE=1"])
 
 
@@ -106,7 +111,8 @@ def test_arm_cortex_m4_compile_and_size(gen, tmp_path):
     objdump = require_tool("arm-none-eabi-objdump")
     inc = [f"-I{RUNTIME}", f"-I{EXAMPLES}", f"-I{gen / 'mmst_table2'}"]
     objs = []
-    for src in (RUNTIME_C, EXAMPLES / "rollover_controller.c", EXAMPLES / "firmware_main.c"):
+    for src in (RUNTIME_C, EXAMPLES / "rollover_controller.c", EXAMPLES / "firmware_main.c",
+                *c_sources(gen / "mmst_table2")):
         o = tmp_path / (src.stem + ".o")
         run([cc, *WARN, *ARM_FLAGS, *inc, "-c", src, "-o", o])
         objs.append(o)
@@ -268,7 +274,8 @@ def test_host_example_program_reads_a_trace_and_matches_python(gen, tmp_path):
     the Python estimator's and the float32 law's, rollover_tick returns 0 on each bad sample and
     counts it."""
     exe = _compile_host(require_tool("gcc"), tmp_path / "example",
-                        [EXAMPLES / "host_main.c", EXAMPLES / "rollover_controller.c", RUNTIME_C],
+                        [EXAMPLES / "host_main.c", EXAMPLES / "rollover_controller.c", RUNTIME_C,
+                         *c_sources(gen / "mmst_table2")],
                         [RUNTIME, EXAMPLES, gen / "mmst_table2"])
     ay, phi = (np.array(v) for v in _trace("h0.62_noise"))
     bad = {1200: (3.2e3, None), 1800: (None, 1e4), 2100: (float("nan"), None), 2500: (None, float("-inf"))}
@@ -335,6 +342,7 @@ def _closed_loop(des, true: RollParams, speed: float, controller_step):
 
 
 @pytest.mark.parametrize("h", [0.62])  # off the grid
+@pytest.mark.slow
 def test_closed_loop_python_plant_with_c_controller(h, variant_libs):
     """The Python plant (rolldesign.sim.closedloop.simulate) driven by the C controller step by step
     reproduces the Python closed loop with the float32 reference controller bit for bit (every
@@ -371,8 +379,8 @@ def test_two_vehicles_in_one_image(gen, tmp_path):
     r2 = run_bank(bus.bank, ay2, phi2, dtype=np.float32)
     assert not r1.status.any() and r2.status.any()  # the soft car's trace rolls past 0.6 rad: rejected
     for cc, cxx in (("gcc", False), ("g++", True)):
-        exe = _compile_host(require_tool(cc), tmp_path / f"two_{cc}", [EXAMPLES / "two_vehicles.c", RUNTIME_C], inc,
-                            cxx=cxx)
+        exe = _compile_host(require_tool(cc), tmp_path / f"two_{cc}",
+                            [EXAMPLES / "two_vehicles.c", RUNTIME_C, *c_sources(*inc[1:])], inc, cxx=cxx)
         out = subprocess.run([exe], input=text, capture_output=True, text=True, check=True).stdout.split()
         got = np.array(out, dtype=np.float64).reshape(-1, 4).astype(np.float32)  # %.9g: exact for float
         np.testing.assert_array_equal(got[:, 0].astype(int), r1.selected)
@@ -495,16 +503,29 @@ def _sm_standin(name: str, t: SmTables) -> str:
     row = lambda r: "{" + ", ".join(lit(z) for z in r) + "}"  # noqa: E731
     arr3 = lambda a: ",\n".join("  {" + ", ".join(row(r) for r in m) + "}" for m in a)  # noqa: E731
     n = len(t.speeds)
+    # the header (without a sliding-mode design) defines these as 0: replaced here
+    undef = [f"#undef {P}_{m}" for m in ("SM_N_SPEEDS", "SM_BRAKE_FORCE_PER_INPUT", "SM_BOUNDARY_LAYER",
+                                         "SM_INTERP_INVERSE_SPEED", "SM_ROBUST_SWITCHING_GAIN",
+                                         "SM_CRC32", "SM_ROBUST_CRC32")]
+    # the tables' CRC-32 as the emitter computes it (rolldesign.emit.tablecrc), over these tables
+    f32 = lambda a: np.asarray(a, dtype=np.float64).astype(np.float32)  # noqa: E731
+    crc = group_crcs({"sm_speed_mps": f32(t.speeds), "sm_inverse_speed": f32(t.inverse),
+                      "sm_s_row": f32(t.surface), "sm_eq_row": f32(t.equivalent),
+                      "sm_switching_gain_table": f32(t.switching_gain), "sm_robust_s_row": f32(t.surface[0, 0]),
+                      "sm_robust_eq_row": f32(t.equivalent)})
     return "\n".join([
-        f"#define {P}_SM_N_SPEEDS {n}",
+        *undef,
+        f"#define {P}_SM_N_SPEEDS {n}u",
         f"#define {P}_SM_BRAKE_FORCE_PER_INPUT ({lit(t.brake_force_per_input)})",
         f"#define {P}_SM_BOUNDARY_LAYER ({lit(t.boundary_layer)})",
-        f"#define {P}_SM_INTERP_INVERSE_SPEED ({1 if t.inverse_speed else 0})",
+        f"#define {P}_SM_INTERP_INVERSE_SPEED {1 if t.inverse_speed else 0}u",
+        f"#define {P}_SM_CRC32 {c_hex32(crc['SM_CRC32'])}",
+        f"#define {P}_SM_ROBUST_CRC32 {c_hex32(crc['SM_ROBUST_CRC32'])}",
         f"static const {p}_real_t {p}_sm_speed_mps[{n}] = {row(t.speeds)};",
         f"static const {p}_real_t {p}_sm_inverse_speed[{n}] = {row(t.inverse)};",
         f"static const {p}_real_t {p}_sm_s_row[{P}_N_MODELS][{n}][4] = {{\n{arr3(t.surface)}\n}};",
         f"static const {p}_real_t {p}_sm_eq_row[{P}_N_MODELS][{n}][4] = {{\n{arr3(t.equivalent)}\n}};",
-        f"static const {p}_real_t {p}_sm_switching_gain[{P}_N_MODELS][{n}] = {{\n"
+        f"static const {p}_real_t {p}_sm_switching_gain_table[{P}_N_MODELS][{n}] = {{\n"
         + ",\n".join("  " + row(m) for m in t.switching_gain) + "\n};",
         f"static const {p}_real_t {p}_sm_robust_s_row[4] = {row(t.surface[0, 0])};",
         f"#define {P}_SM_ROBUST_SWITCHING_GAIN ({lit(t.switching_gain[0, 0])})",
@@ -563,7 +584,7 @@ class SmLib:
         (out / "sm_shim.c").write_text(SM_SHIM.format(name=name, P=name.upper()))
         so = out / "libsm.so"
         run([require_tool("gcc"), *WARN, "-O2", "-fPIC", "-shared", f"-I{RUNTIME}", f"-I{header.parent}",
-             f"-I{out}", out / "sm_shim.c", RUNTIME_C, "-o", so])
+             f"-I{out}", out / "sm_shim.c", RUNTIME_C, *c_sources(header), "-o", so])
         self.lib = ctypes.CDLL(str(so))
         self.dp = ctypes.POINTER(ctypes.c_double)
         self.lib.sm_command.argtypes = [ctypes.c_int, ctypes.c_uint, ctypes.c_double, self.dp, self.dp]
@@ -660,6 +681,13 @@ def test_sliding_mode_command_on_constructed_tables(case, gen, tmp_path):
     assert sm(0, 0.0, x) == (5, 0.0)
     assert sm(0, 30.0, np.array([0.0, float("inf"), 0.0, 0.0])) == (5, 0.0)
     assert sm(len(des.bank.models), 30.0, x) == (6, 0.0)
+    # Finite but huge states overflow the law in float: refused like non-finite ones, u = 0.
+    for big in (np.array([3e38, 3e38, -3e38, 3e38]), np.array([0.0, 0.0, 0.0, 1e38]),
+                np.array([1e38, -1e38, 1e38, -1e38])):
+        rc, u = sm(0, 30.0, big)
+        assert (rc, u) == (5, 0.0) or (rc == 0 and np.isfinite(u)), (big, rc, u)
+    rc, u = sm(0, 30.0, np.array([3e38, 3e38, 3e38, 3e38]))
+    assert (rc, u) == (5, 0.0)
 
 
 def test_sliding_mode_command_equals_rolldesign_slidingmode(gen, tmp_path):
@@ -724,16 +752,17 @@ def test_examples_build_against_the_committed_headers(tmp_path):
     cc = require_tool("gcc")
     gen_dir = RUNTIME.parent / "generated"
     inc = [RUNTIME, EXAMPLES, gen_dir / "mmst_table2", gen_dir / "lmi_bus"]
+    car, bus = c_sources(gen_dir / "mmst_table2"), c_sources(gen_dir / "lmi_bus")  # split: N.c
     exe = _compile_host(cc, tmp_path / "one", [EXAMPLES / "host_main.c", EXAMPLES / "rollover_controller.c",
-                                               RUNTIME_C], inc)
+                                               RUNTIME_C, *car], inc)
     assert subprocess.run([exe], input="6.0 0.01\n", capture_output=True, text=True, check=True).stdout
-    _compile_host(cc, tmp_path / "two", [EXAMPLES / "two_vehicles.c", RUNTIME_C], inc)
+    _compile_host(cc, tmp_path / "two", [EXAMPLES / "two_vehicles.c", RUNTIME_C, *car, *bus], inc)
     tu = tmp_path / "sm.c"
     tu.write_text('#include "lmi_bus.h"\n#include "rolldesign_runtime.h"\n'
                   "static const rd_sliding_config a = RD_SLIDING_CONFIG(lmi_bus, LMI_BUS);\n"
                   "static const rd_sliding_config b = RD_SLIDING_CONFIG_ROBUST(lmi_bus, LMI_BUS);\n"
                   "int main(void) { return (int)rd_sliding_check(&a) * 10 + (int)rd_sliding_check(&b); }\n")
-    run([_compile_host(cc, tmp_path / "sm", [tu, RUNTIME_C], inc)])
+    run([_compile_host(cc, tmp_path / "sm", [tu, RUNTIME_C, *bus], inc)])
 
 
 # --------------------------------------------------------------------------- roll_ltr activation
@@ -815,7 +844,7 @@ def _roll_lib(des, out: Path):
     shim.write_text(ROLL_SHIM.format(name=name, P=name.upper()))
     so = out / f"libroll_{name}.so"
     run([require_tool("gcc"), *WARN, "-O2", "-fPIC", "-shared", f"-I{RUNTIME}", f"-I{header.parent}", shim,
-         RUNTIME_C, "-o", so])
+         RUNTIME_C, *c_sources(header), "-o", so])
     return ctypes.CDLL(str(so)), header
 
 
@@ -860,8 +889,8 @@ def test_roll_ltr_c_runtime_equals_python_float32(levels, tmp_path):
     des = _roll_design(levels, "roll_v")
     lib, header = _roll_lib(des, tmp_path)
     text = header.read_text()
-    assert "#define ROLL_V_ACTIVATION_LAW 1" in text
-    assert f"#define ROLL_V_MIN_ON_SAMPLES {des.spec.controller.activation.min_on_samples(des.bank.sample_time_s)}" in text
+    assert "#define ROLL_V_ACTIVATION_LAW 1u\n" in text
+    assert f"#define ROLL_V_MIN_ON_SAMPLES {des.spec.controller.activation.min_on_samples(des.bank.sample_time_s)}u\n" in text
     switched = 0
     for key in ("h0.62_noise", "h0.85_noise_bias", "h0.90_soft_25mps"):
         ay, phi = _trace(key)

@@ -19,6 +19,7 @@ def bench():
     return mod
 
 
+@pytest.mark.slow
 def test_bench_runtime_measures_footprint_and_cost(bench):
     for tool in ("gcc", "valgrind", "arm-none-eabi-gcc", "arm-none-eabi-size", "arm-none-eabi-objdump"):
         require_tool(tool)

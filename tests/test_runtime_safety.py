@@ -30,7 +30,8 @@ from rolldesign.model.vehicle import RollParams
 from rolldesign.sim.controllers import FirmwareController, clip_brake_force
 
 from .test_runtime_support import (
-    RUNTIME, RUNTIME_C, WARN, WARN_CXX, build_runtime_lib, make_design, open_loop_trace, require_tool, run, spec_dict,
+    RUNTIME, RUNTIME_C, WARN, WARN_CXX, build_runtime_lib, c_sources, make_design, open_loop_trace, require_tool, run,
+    spec_dict,
     write_header,
 )
 
@@ -323,13 +324,14 @@ def _drive(tmp_path: Path, scalar: str, cc: str) -> tuple[list[tuple[float, int]
     run([cc, *WARN, "-O2", *(["-DRD_REAL_IS_DOUBLE=1"] if scalar == "double" else []),
          '-DRD_TEST_HEADER="drive.h"', "-DRD_TEST_P=drive", "-DRD_TEST_PU=DRIVE",
          '-DDRIVE_PLANT_HEADER="drive_plant.h"', f"-I{RUNTIME}", f"-I{header.parent}", f"-I{gen}",
-         RUNTIME / "test" / "rd_long_drive_test.c", RUNTIME_C, "-lm", "-o", exe])
+         RUNTIME / "test" / "rd_long_drive_test.c", RUNTIME_C, *c_sources(header), "-lm", "-o", exe])
     out = run([exe], timeout=600).stdout
     maneuvers = [(float(t), int(s)) for t, s in re.findall(r"^maneuver (\S+) (\d+)$", out, re.M)]
     summary = {k: float(v) for k, v in re.findall(r"^(\w+) (\S+)$", out, re.M) if k != "maneuver"}
     return maneuvers, summary
 
 
+@pytest.mark.slow
 def test_24_hour_drive_at_1_khz_keeps_the_costs_bounded_and_the_selection_alive(tmp_path):
     """The C runtime over 24 h at 1 kHz (86.4 million samples, in C: rd_long_drive_test.c) with
     the bundled estimator (p = 2, no forgetting: the issue's case), sensor noise, a maneuver
@@ -466,7 +468,11 @@ def test_a_caller_built_with_another_capacity_or_scalar_does_not_link(tmp_path):
     def link(compiler, flags, header, defs):
         obj = tmp_path / "caller.o"
         run([compiler, *flags, "-O2", *defs, f"-I{RUNTIME}", f"-I{header.parent}", "-c", src, "-o", obj])
-        return subprocess.run([compiler, obj, rt, "-o", tmp_path / "a.out"], capture_output=True, text=True)
+        tables = []  # the generated tables (split layout), built as C
+        for i, c in enumerate(c_sources(header)):
+            tables.append(tmp_path / f"tables{i}.o")
+            run([cc, *WARN, "-O2", f"-I{header.parent}", "-c", c, "-o", tables[-1]])
+        return subprocess.run([compiler, obj, *tables, rt, "-o", tmp_path / "a.out"], capture_output=True, text=True)
 
     for compiler, flags in ((cc, WARN), (cxx, WARN_CXX)):
         ok = link(compiler, flags, hdr, [])

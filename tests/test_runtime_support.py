@@ -136,14 +136,48 @@ def make_design(d: dict, *, gains="synthetic") -> Design:
     return dataclasses.replace(des, gains=synthetic_gains(des) if gains == "synthetic" else gains)
 
 
-def write_header(des: Design, out_dir: Path) -> Path:
-    """Emit the C header of ``des`` under ``out_dir`` (a pytest tmp_path) as <name>/<name>.h."""
-    from rolldesign.emit.header import emit_header
+# The C layout of the headers the runtime tests write (output.c_layout): the spec's (the default,
+# split) unless RD_TEST_C_LAYOUT says otherwise, so that the whole runtime suite can be run with
+# either layout (RD_TEST_C_LAYOUT=header_only pytest tests/test_runtime.py ...).
+C_LAYOUT_ENV = "RD_TEST_C_LAYOUT"
 
-    p = out_dir / des.spec.name / f"{des.spec.name}.h"
-    p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text(emit_header(des))
-    return p
+
+def with_layout(des: Design, layout: str) -> Design:
+    """``des`` with ``output.c_layout`` set to ``layout`` ("split" or "header_only")."""
+    out = des.spec.output.model_copy(update={"c_layout": layout})
+    return dataclasses.replace(des, spec=des.spec.model_copy(update={"output": out}))
+
+
+def write_header(des: Design, out_dir: Path, *, layout: str | None = None) -> Path:
+    """Emit the C artifacts of ``des`` under ``out_dir`` (a pytest tmp_path): <name>/<name>.h,
+    and <name>/<name>.c with the split layout. ``layout`` overrides the spec's (default: the
+    environment's RD_TEST_C_LAYOUT, else the spec's). Returns the header's path; compile
+    ``c_sources(header)`` with it."""
+    from rolldesign.emit.header import emit_c
+
+    layout = layout or os.environ.get(C_LAYOUT_ENV, "").strip() or None
+    if layout is not None:
+        des = with_layout(des, layout)
+    d = out_dir / des.spec.name
+    d.mkdir(parents=True, exist_ok=True)
+    for rel, text in emit_c(des).items():
+        (d / rel).write_text(text)
+    stale = d / f"{des.spec.name}.c"
+    if des.spec.output.c_layout != "split" and stale.exists():
+        stale.unlink()  # a header-only header over a split one: its .c must not be linked
+    return d / f"{des.spec.name}.h"
+
+
+def c_sources(*where: Path) -> list[Path]:
+    """The generated C sources (N.c, split layout) that go with each header ``N.h`` or header
+    directory ``.../N`` in ``where``: none for a header-only header."""
+    out = []
+    for w in where:
+        w = Path(w)
+        c = w.with_suffix(".c") if w.suffix == ".h" else w / f"{w.name}.c"
+        if c.exists():
+            out.append(c)
+    return out
 
 
 def bank_spec(n_models: int, *, name: str | None = None) -> dict:
@@ -264,7 +298,7 @@ def build_runtime_lib(header: Path, out_dir: Path, *, double: bool = False, extr
     so = out_dir / f"librd_{name}{'_d' if double else ''}.so"
     defs = ["-DRD_REAL_IS_DOUBLE=1"] if double else []
     run([cc, *WARN, "-O2", "-fPIC", "-shared", *defs, *extra, f"-I{RUNTIME}", f"-I{header.parent}",
-         shim, RUNTIME_C, "-o", so])
+         shim, *c_sources(header), RUNTIME_C, "-o", so])
     lib = ctypes.CDLL(str(so))
     return RuntimeLib(lib=lib, n_models=lib.shim_n_models(), path=so)
 

@@ -11,9 +11,10 @@ values. The limits are spec values (the grid's ends, ``design.bisection.gain_max
 the table type, the activation levels' range), the ranges ``rd_init`` accepts, or the range of
 the table type: nothing computed by BLAS, so the file is the same on every machine.
 
-Addresses are placeholders (0x0): the tables are ``static const`` objects of the header, placed by
-the linker. ``a2ltool N.a2l --elffile fw.elf --update`` fills them in from the firmware's ELF
-(DWARF). The ``#define`` constants of the header have no storage in the header-only layout; they
+Addresses are placeholders (0x0): the tables are objects of ``N.c`` (``output.c_layout: split``,
+external symbols) or ``static const`` objects of the header (``header_only``), placed by the
+linker. ``a2ltool N.a2l --elffile fw.elf --update`` fills them in from the firmware's ELF
+(DWARF). The ``#define`` constants of the header have no storage of their own; they
 are listed (group ``N_defines``) with an ANNOTATION on where the reference runtime keeps each
 (a member of its ``rd_config``), and a2ltool's update drops what it does not find (docs/a2l.md).
 """
@@ -47,9 +48,11 @@ class _Conv:
     what: str
 
 
-# Every unit the artifacts use (identity conversions: the ECU stores physical values).
+# Every unit the artifacts use (identity conversions: the ECU stores physical values). Keys are
+# units, not object names: a compu method "cm_gain" would end in "_gain", another name's suffix,
+# and vehicles x and x_cm would both have an x_cm_gain (cformat.Naming).
 _CONVS = (
-    _Conv("gain", "N/(m/s^2)", "%10.4", "brake force per lateral acceleration"),
+    _Conv("n_per_mps2", "N/(m/s^2)", "%10.4", "brake force per lateral acceleration"),
     _Conv("mps2", "m/s^2", "%8.4", "acceleration"),
     _Conv("rad", "rad", "%8.5", "angle"),
     _Conv("m", "m", "%8.4", "length"),
@@ -261,7 +264,7 @@ def _objects(d: Design, nm: Naming) -> list[_Obj]:
         lo, hi = (0.0, gmax) if gain_sign_factor(d) > 0 else (-gmax, 0.0)
         objs += [
             per_model("gain", "minimal gain K, u = GAIN_SIGN * K[sel] * a_y while the activation law is on "
-                      "(MMST eq. (11)-(14))", "real", "gain", lo, hi, gr, read_only=False),
+                      "(MMST eq. (11)-(14))", "real", "n_per_mps2", lo, hi, gr, read_only=False),
             per_model("gain_peak_ltr", "peak |LTR| at that gain over the design set", "real", "ratio", 0.0, fmax, gr,
                       read_only=True),
             per_model("gain_feasible", "1 where the gain holds the LTR limit over the design set", "ubyte", "flag",
@@ -299,7 +302,7 @@ def _objects(d: Design, nm: Naming) -> list[_Obj]:
             block("sm_inverse_speed", "inverses of the design speeds (decreasing)", "s_per_m", 0.0, fmax, sg, (ns,)),
             block("sm_s_row", f"sliding surface rows S(v) = B^T P, {rows}", "matrix", -fmax, fmax, sg, (n, ns, 4)),
             block("sm_eq_row", f"equivalent-control rows EQ(v), {rows}", "matrix", -fmax, fmax, sg, (n, ns, 4)),
-            block("sm_switching_gain", "switching gain G(v), [model][speed]", "sm_input", 0.0, fmax, sg, (n, ns)),
+            block("sm_switching_gain_table", "switching gain G(v), [model][speed]", "sm_input", 0.0, fmax, sg, (n, ns)),
             block("sm_k", f"K of A - B K (certifies P; not used by the law), {rows}", "matrix", -fmax, fmax, sg,
                   (n, ns, 4)),
         ]
@@ -356,12 +359,14 @@ def _preamble(d: Design, nm: Naming) -> list[str]:
         f"  {d.spec_sha256}",
         "DO NOT EDIT: change the spec and run `rolldesign synth`; CI runs `rolldesign check`.",
         "",
-        "ADDRESSES ARE PLACEHOLDERS: every address below is 0x0. The tables are static const",
-        f"objects of {p}.h, placed by the linker; fill the addresses in from the firmware's ELF",
+        "ADDRESSES ARE PLACEHOLDERS: every address below is 0x0. The tables are objects of",
+        (f"{p}.c (extern const in {p}.h), placed by the linker; fill the addresses in from the ELF"
+         if d.spec.output.c_layout == "split" else
+         f"{p}.h (static const), placed by the linker; fill the addresses in from the firmware's ELF"),
         "(with DWARF debug information, -g), as usual after each link, e.g.",
         f"  a2ltool {p}.a2l --elffile firmware.elf --update --output {p}_firmware.a2l",
         "The update removes what it does not find in the ELF. The objects of group",
-        f"{nm.obj('defines')} are #define constants of {p}.h, with no storage in the header-only layout;",
+        f"{nm.obj('defines')} are #define constants of {p}.h, with no storage of their own;",
         "an ANNOTATION on each says where the reference runtime keeps it (docs/a2l.md).",
         "",
         "Target: little-endian (BYTE_ORDER MSB_LAST) with the natural alignment of ARM Cortex-M",
@@ -374,7 +379,7 @@ def _preamble(d: Design, nm: Naming) -> list[str]:
 
 def _storage_note(o: _Out, ob: _Obj, nm: Naming) -> None:
     """An ANNOTATION on a ``#define`` constant: where its value lives, and how to link it."""
-    text = [f"#define in {nm.prefix}.h: no storage in the header-only layout."]
+    text = [f"#define in {nm.prefix}.h: no storage of its own."]
     if ob.member:
         struct, member = ob.member.split(".")
         text += [f"The reference runtime stores it in member {member} of the caller's {struct}: to",
@@ -487,7 +492,7 @@ def emit_a2l(d: Design) -> str:
     o.end("SUB_GROUP")
     o.end("GROUP")
     listed = [(gname, text, members[gname]) for gname, text in groups.items() if members[gname]]
-    listed.append(("defines", f"#define constants of {nm.prefix}.h (no storage in the header-only layout)",
+    listed.append(("defines", f"#define constants of {nm.prefix}.h (no storage of their own)",
                    defines))
     for gname, text, names in listed:
         o("")

@@ -5,33 +5,68 @@ literals are written so that they read back exactly in the declared type.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 
 import numpy as np
 
 
+# A vehicle name as the spec checks accept it (rolldesign.spec.checks): lower case, a letter first,
+# single underscores, none at the end. On these the upper-casing of the macros is injective.
+_NAME_RE = re.compile(r"[a-z][a-z0-9]*(?:_[a-z0-9]+)*")
+
+
 @dataclass(frozen=True)
 class Naming:
-    """Every generated C identifier carries the vehicle's prefix (the spec ``name``).
+    """Every generated C identifier (and every A2L name) of a vehicle, decided here.
 
     macro("N_MODELS") -> ``MMST_TABLE2_N_MODELS``; obj("bank_ad") -> ``mmst_table2_bank_ad``;
-    typ("real") -> ``mmst_table2_real_t``.
+    typ("real") -> ``mmst_table2_real_t``; guard -> ``ROLLDESIGN_VEHICLE_MMST_TABLE2_H``.
+
+    Why two vehicles of one build cannot share a name (docs/header.md, "Names"):
+
+    - The prefix is the spec ``name``, which the spec checks hold to lower case (``Car`` is
+      refused: it and ``car`` would make the same ``CAR_...`` macros and include guard). On
+      lower-case names ``upper()`` is injective, so two vehicles have two prefixes in each case.
+    - ``A_s == B_t`` for vehicles ``A != B`` and suffixes ``s``, ``t`` needs ``B = A_u`` and
+      ``s = u_t``: a suffix that ends in ``_`` + another suffix (a table ``sm_switching_gain``
+      would be, for vehicle ``x``, vehicle ``x_sm_switching``'s ``gain``; it is
+      ``sm_switching_gain_table``). The emitters use no such pair (``underscore_tail_clashes``;
+      tests/test_c_names.py checks the header and A2L of every section), so no identifier of
+      one vehicle is an identifier of another.
+    - Macros are upper case and objects lower case: they never meet.
+    - The guard lives in rolldesign's own namespace, which no vehicle may enter (names
+      ``rolldesign``/``rolldesign_*`` and the runtime's ``rd``/``rd_*`` are refused), and has a
+      fixed frame around the injective ``PREFIX``: it cannot be ``ADC_H`` of a firmware's adc.h
+      nor another vehicle's guard, nor the runtime's ``ROLLDESIGN_RUNTIME_H``.
     """
 
     prefix: str
+
+    def __post_init__(self) -> None:
+        # The spec checks refuse such names with file, line and key; this guards the emitter.
+        if not _NAME_RE.fullmatch(self.prefix):
+            raise ValueError(f"vehicle name {self.prefix!r} is not a lower-case C identifier with single '_'")
 
     def macro(self, name: str) -> str:
         return f"{self.prefix.upper()}_{name.upper()}"
 
     def obj(self, name: str) -> str:
-        return f"{self.prefix.lower()}_{name.lower()}"
+        return f"{self.prefix}_{name.lower()}"
 
     def typ(self, name: str) -> str:
-        return f"{self.prefix.lower()}_{name.lower()}_t"
+        return f"{self.prefix}_{name.lower()}_t"
 
     @property
     def guard(self) -> str:
-        return f"{self.prefix.upper()}_H"
+        return f"ROLLDESIGN_VEHICLE_{self.prefix.upper()}_H"
+
+
+def underscore_tail_clashes(suffixes) -> list[tuple[str, str]]:
+    """Pairs ``(s, t)`` of suffixes where ``s`` ends in ``"_" + t``: the only way two vehicles'
+    identifiers can coincide (``Naming``). Empty for the emitters' vocabulary."""
+    names = set(suffixes)
+    return sorted((s, t) for s in names for t in names if s != t and s.endswith("_" + t))
 
 
 def c_float(x: float, scalar: str) -> str:
@@ -81,12 +116,14 @@ def c_int(n: int) -> str:
 
 
 def c_count(n: int) -> str:
-    """A non-negative integer macro value that fits a 32-bit int (the runtime casts counts to
-    ``unsigned int``). The spec is checked at load time; this guards the emitter."""
+    """A count or index macro value: unsigned (``8u``), as the runtime stores counts and as a
+    consumer compares them with its unsigned indices (MISRA C:2012 10.4); at most 2^31 - 1, so it
+    also fits an ``int`` of a 32-bit target. The spec is checked at load time; this guards the
+    emitter."""
     n = int(n)
     if not 0 <= n <= C_COUNT_MAX:
         raise ValueError(f"integer {n} does not fit a 32-bit int (0..{C_COUNT_MAX})")
-    return str(n)
+    return f"{n}u"
 
 
 def c_string(s: str) -> str:

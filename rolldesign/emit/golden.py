@@ -12,6 +12,13 @@ holding the number (the innermost JSON list of numbers, the innermost C brace gr
 An A2L number (a limit) is compared with the allowance of the object holding it (``/begin
 CHARACTERISTIC name``, ``/begin AXIS_PTS name``, and the ``AXIS_DESCR`` inside one); keywords,
 names, strings and integers (dimensions, addresses) are structure.
+
+The C source ``N.c`` (``output.c_layout: split``) is compared as the header is. The tables'
+CRC-32 (``P_TABLE_CRC32`` ..., in ``N.h`` and in ``N.c``'s guard) is derived from the table
+bytes, so noise in a table moves it: it is not compared with the fresh build's, but checked
+against the tables of the file on disk (``rolldesign.emit.tablecrc``; a header-only ``N.h`` and
+``N.c`` hold both). A split ``N.h`` has no tables: its CRC is checked against ``N.c`` by the C
+compiler (``N.c``'s ``#error`` guard) and by ``unit_within_noise``.
 """
 
 from __future__ import annotations
@@ -23,13 +30,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from rolldesign.emit.noise import Allowance, NoiseModel
+from rolldesign.emit.tablecrc import c_hex32, group_crcs
 
 # A number token of C or JSON text: not glued to an identifier or another number (so the digits
 # of MMST_TABLE2_H or of a hex hash are not numbers), with an optional C float suffix.
 NUM_RE = re.compile(r"(?<![\w.])[-+]?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?[fF]?(?![\w.])")
 _COMMENT_RE = re.compile(r"/\*.*?\*/", re.DOTALL)
 _DEFINE_RE = re.compile(r"#define\s+(\w+)")
-_TABLE_RE = re.compile(r"static\s+const\s+[\w\s]+?\b(\w+)\s*\[")
+_TABLE_RE = re.compile(r"\bconst\s+[\w\s]+?\b(\w+)\s*\[")
+# A CRC-32 macro's value (hex, not a number of NUM_RE) where N.h defines it or N.c's guard tests it.
+_CRC_RE = re.compile(r"^#(?:define|if)\s+(\w+_CRC32)\s+(?:!=\s+)?(0x[0-9a-fA-F]{8}u)\b", re.M)
+# A table definition (not an extern declaration), its C type, name and initializer.
+_TABLE_DEF_RE = re.compile(r"(?<!extern )\bconst\s+([\w ]+?)\s+(\w+)\s*(?:\[\w+\])+[^=;{}]*=\s*\{(.*?)\};", re.S)
 
 
 @dataclass(frozen=True)
@@ -238,13 +250,56 @@ def _strip_prefix(symbol: str, prefix: str) -> str:
     return s[len(p):] if s.startswith(p) else s
 
 
+def code_tables(code: str, prefix: str) -> dict[str, np.ndarray]:
+    """The tables C ``code`` (comments blanked) defines, ``{suffix: values}`` in the type the
+    literals give (float32 for an ``f`` suffix, else float64; uint8 for ``unsigned char``)."""
+    out = {}
+    for m in _TABLE_DEF_RE.finditer(code):
+        ctype, name, body = m.groups()
+        toks = NUM_RE.findall(body)
+        if ctype.strip() == "unsigned char":
+            values = np.array([int(float(t)) & 0xFF for t in toks], dtype=np.uint8)
+        else:  # (a table whose literals mix types is a structural difference of its own)
+            vals = [float(np.float32(t[:-1])) if t[-1] in "fF" else float(t) for t in toks]
+            values = np.array(vals, dtype=np.float32 if toks and toks[0][-1] in "fF" else np.float64)
+        out[_strip_prefix(name, prefix)] = values
+    return out
+
+
+def code_crcs(code: str) -> dict[str, tuple[int, str]]:
+    """``{macro: (line, value)}`` of the CRC-32 values C ``code`` states (``#define`` in N.h,
+    the ``#if`` guard in N.c)."""
+    return {m.group(1): (code.count("\n", 0, m.start()) + 1, m.group(2)) for m in _CRC_RE.finditer(code)}
+
+
+def _crc_consistency(acc: _Acc, code: str, prefix: str, side: str) -> None:
+    """Every CRC the file states is the CRC-32 of the tables it defines (a file without tables,
+    the split N.h, states CRCs of another file: not checked here)."""
+    tables = code_tables(code, prefix)
+    if not tables:
+        return
+    computed = group_crcs(tables)
+    head = prefix.upper() + "_"
+    for macro, (line, value) in sorted(code_crcs(code).items()):
+        want = computed.get(macro[len(head):] if macro.startswith(head) else macro)
+        if want is None or c_hex32(want) != value:
+            acc.struct(f"line {line}: {macro} {value} ({side}) is not the CRC-32 of the tables of the file "
+                       f"({'unknown' if want is None else c_hex32(want)})")
+
+
 def _header(acc: _Acc, a: str, b: str, model: NoiseModel | None, rtol: float | None, prefix: str) -> None:
     ca, cb = _COMMENT_RE.findall(a), _COMMENT_RE.findall(b)
     code_a = _COMMENT_RE.sub(lambda m: "/**/" + "\n" * m.group().count("\n"), a)
     code_b = _COMMENT_RE.sub(lambda m: "/**/" + "\n" * m.group().count("\n"), b)
-    if len(ca) != len(cb) or NUM_RE.sub("#", code_a) != NUM_RE.sub("#", code_b):
+
+    def masked(code: str) -> str:  # the CRC values are derived from the tables: checked below
+        return NUM_RE.sub("#", _CRC_RE.sub(lambda m: m.group().replace(m.group(2), "0x#u"), code))
+
+    if len(ca) != len(cb) or masked(code_a) != masked(code_b):
         acc.struct("C text other than numbers differs")
         return
+    _crc_consistency(acc, code_a, prefix, "on disk")
+    _crc_consistency(acc, code_b, prefix, "from the spec")
     for i, (x, y) in enumerate(zip(ca, cb)):
         if x != y:
             line = a.count("\n", 0, a.find(x)) + 1
@@ -350,7 +405,8 @@ def compare(rel: str, actual: str, expected: str, model: NoiseModel | None, *, r
     Parameters
     ----------
     rel : str
-        ``N/N.h``, ``N/N.json`` or ``N/N.a2l`` (the suffix picks the parser; N is the C prefix).
+        ``N/N.h``, ``N/N.c``, ``N/N.json`` or ``N/N.a2l`` (the suffix picks the parser; N is the
+        C prefix).
     model : NoiseModel or None
         The allowances (``emit.noise.noise_model`` of the fresh design); None with ``rtol``.
     rtol : float, optional
@@ -390,9 +446,25 @@ def unit_within_noise(files: dict[str, str], on_disk: dict[str, str | None], mod
         olds = [on_disk.get(r) for r in rels]
         if any(o is None for o in olds) or all(o == files[r] for o, r in zip(olds, rels)):
             continue  # missing (a real change) or byte-identical (nothing to keep)
-        if all(compare(r, o, files[r], model_of(unit)).same for o, r in zip(olds, rels)):
+        if (all(compare(r, o, files[r], model_of(unit)).same for o, r in zip(olds, rels))
+                and not crc_mismatches({r: o for r, o in zip(rels, olds)})):
             keep.append(unit)
     return keep
 
 
-__all__ = ["Comparison", "Moved", "compare", "unit_within_noise", "NUM_RE"]
+def crc_mismatches(unit_files: dict[str, str]) -> list[str]:
+    """The CRC-32 macros that two C files of one unit (``N/N.h`` and ``N/N.c``) state with
+    different values, as messages; empty when they agree (or the unit has one C file)."""
+    seen: dict[str, tuple[str, str]] = {}
+    out = []
+    for rel in sorted(r for r in unit_files if r.endswith((".h", ".c"))):
+        code = _COMMENT_RE.sub("", unit_files[rel])
+        for macro, (_, value) in code_crcs(code).items():
+            if macro in seen and seen[macro][1] != value:
+                out.append(f"{macro}: {seen[macro][1]} in {seen[macro][0]}, {value} in {rel}")
+            seen.setdefault(macro, (rel, value))
+    return out
+
+
+__all__ = ["Comparison", "Moved", "compare", "code_crcs", "code_tables", "crc_mismatches", "unit_within_noise",
+           "NUM_RE"]

@@ -1,10 +1,16 @@
-"""C header emitter: builds the template context (every identifier and literal precomputed
-here) and renders ``templates/header.h.j2``; the template only loops and substitutes.
+"""C header and C source emitter: builds the template context (every identifier and literal
+precomputed here) and renders ``templates/header.h.j2`` (``N.h``) and, for the split layout,
+``templates/source.c.j2`` (``N.c``); the templates only loop and substitute.
 
-Tables are ``static const`` in the header (header-only: they live in flash, no .c to add to the
-build, no link-time symbol clashes between vehicles since every name carries the prefix). Include
-the header in the one translation unit that runs the controller; including it in several TUs
-would duplicate the tables in flash.
+``output.c_layout`` picks the layout (docs/header.md, "How to include it"):
+
+- ``split`` (the default): ``N.h`` holds every macro and ``extern const`` declarations, ``N.c``
+  the definitions, once in the image, each with the section hook ``N_CALIB_SECTION``; the
+  symbols are external, as the A2L's address update and the linker map expect.
+- ``header_only``: the tables are ``static const`` in ``N.h``; include it in the one unit that
+  runs the controller (in several units the tables would be in flash several times).
+
+Either way ``N.h`` carries the CRC-32 of the tables (``rolldesign.emit.tablecrc``).
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ from rolldesign.design.compose import Design
 from rolldesign.spec.schema import SCHEMA_VERSION
 from rolldesign.emit.cformat import Naming, c_comment_text, c_count, c_float, c_string
 from rolldesign.emit.jsonout import gain_sign_factor
+from rolldesign.emit.tablecrc import GROUPS, c_hex32, design_tables, group_crcs
 
 
 # The largest finite value of each table type (FLT_MAX, DBL_MAX): the brake limit of a header
@@ -72,6 +79,31 @@ def _bank_context(d: Design, nm: Naming, scalar: str) -> dict:
     }
 
 
+def _controller_context(d: Design, scalar: str) -> dict:
+    """The activation law's constants, from the spec: emitted with and without a gain table, so
+    that every macro a consumer reads under ``if (P_HAS_GAINS)`` exists either way."""
+    from rolldesign.sim.controllers import ltr_weight_n
+
+    c = d.spec.controller
+    act = c.activation
+    roll = act.law == "roll_ltr"
+    # (the gain stage designs at the spec's threshold: d.gains.activation_threshold_mps2 is it)
+    threshold = c.activation_threshold_mps2 if d.gains is None else d.gains.activation_threshold_mps2
+    return {
+        "law": act.law,
+        "law_code": c_count(1 if roll else 0),
+        # roll_ltr constants (0 for the threshold law, which does not read them)
+        "on_level": c_float(act.on_level if roll else 0.0, scalar),
+        "off_level": c_float(act.off_level if roll else 0.0, scalar),
+        "min_on_samples": c_count(act.min_on_samples(d.bank.sample_time_s) if roll else 0),
+        "mgt": c_float(ltr_weight_n(d.vehicle), scalar),
+        "threshold": c_float(threshold, scalar),
+        "sign": "1" if gain_sign_factor(d) > 0 else "-1",
+        # 0 without a gain table: nothing is protected
+        "all_feasible": d.gains is not None and all(e.feasible for e in d.gains.entries),
+    }
+
+
 def _gains_context(d: Design, nm: Naming, scalar: str) -> dict | None:
     g = d.gains
     if g is None:
@@ -92,23 +124,37 @@ def _gains_context(d: Design, nm: Naming, scalar: str) -> dict | None:
                 ),
             }
         )
-    act = d.spec.controller.activation
-    roll = act.law == "roll_ltr"
-    from rolldesign.sim.controllers import ltr_weight_n
+    return {"rows": rows, "criterion": g.criterion}
 
+
+def _declarators(nm: Naming, real_t: str) -> dict[str, str]:
+    """``T name[dims]`` of every table, as declared and defined (``tables.j2``)."""
+    n = nm.macro("N_MODELS")
+    ns = nm.macro("SM_N_SPEEDS")
+    shapes = {
+        "bank_ad": f"[{n}][4]", "bank_bd": f"[{n}][2]", "bank_cg_height_m": f"[{n}]",
+        "bank_roll_stiffness": f"[{n}]", "bank_roll_damping": f"[{n}]",
+        "gain": f"[{n}]", "gain_peak_ltr": f"[{n}]", "gain_feasible": f"[{n}]",
+        "sm_speed_mps": f"[{ns}]", "sm_inverse_speed": f"[{ns}]", "sm_s_row": f"[{n}][{ns}][4]",
+        "sm_eq_row": f"[{n}][{ns}][4]", "sm_switching_gain_table": f"[{n}][{ns}]", "sm_k": f"[{n}][{ns}][4]",
+        "sm_robust_s_row": "[4]", "sm_robust_eq_row": f"[{n}][{ns}][4]",
+    }
+    return {key: f"{'unsigned char' if key == 'gain_feasible' else real_t} {nm.obj(key)}{dims}"
+            for key, dims in shapes.items()}
+
+
+def _layout_context(d: Design, nm: Naming, real_t: str) -> dict:
+    split = d.spec.output.c_layout == "split"
+    crcs = group_crcs(design_tables(d))
     return {
-        "rows": rows,
-        "criterion": g.criterion,
-        "law": act.law,
-        "law_code": 1 if roll else 0,
-        # roll_ltr constants (0 for the threshold law, which does not read them)
-        "on_level": c_float(act.on_level if roll else 0.0, scalar),
-        "off_level": c_float(act.off_level if roll else 0.0, scalar),
-        "min_on_samples": c_count(act.min_on_samples(d.bank.sample_time_s) if roll else 0),
-        "mgt": c_float(ltr_weight_n(d.vehicle), scalar),
-        "threshold": c_float(g.activation_threshold_mps2, scalar),
-        "sign": "1" if sgn > 0 else "-1",
-        "all_feasible": all(e.feasible for e in g.entries),
+        "split": split,
+        # how the header writes its tables (tables.j2): declarations, or the definitions
+        "mode": "declare" if split else "static",
+        "decl": _declarators(nm, real_t),
+        "section": nm.macro("CALIB_SECTION"),
+        "crc": {g.macro: c_hex32(crcs[g.macro]) for g in GROUPS},
+        # the .c's check that it was generated with its header: every CRC of a group it defines
+        "crc_guards": [(nm.macro(g.macro), c_hex32(crcs[g.macro])) for g in GROUPS if crcs[g.macro] != 0],
     }
 
 
@@ -129,17 +175,20 @@ def build_context(d: Design) -> dict:
         "spec_sha256_str": c_string(d.spec_sha256),
         "description": c_comment_text(s.description),
         "n_models": c_count(len(d.points)),
-        "n_h": len({p.params.h for p in d.points}),
-        "n_k": len({p.params.k for p in d.points}),
-        "n_c": len({p.params.c for p in d.points}),
+        "n_h": c_count(len({p.params.h for p in d.points})),
+        "n_k": c_count(len({p.params.k for p in d.points})),
+        "n_c": c_count(len({p.params.c for p in d.points})),
         "ltr_limit": c_float(s.limits.ltr_limit, scalar),
         "max_brake_force": None if s.controller.max_brake_force_n is None else c_float(s.controller.max_brake_force_n, scalar),
         # No limit: the largest finite value of the table type (FLT_MAX, DBL_MAX), exact as a literal.
         "max_brake_force_unlimited": c_float(_LARGEST_FINITE[scalar], scalar),
         "bank": _bank_context(d, nm, scalar),
+        "controller": _controller_context(d, scalar),
         "gains": _gains_context(d, nm, scalar),
         "sliding": None,
+        "zero": c_float(0.0, scalar),
     }
+    ctx.update(_layout_context(d, nm, ctx["real_t"]))
     if d.sliding is not None:
         from rolldesign.emit.sliding import sliding_header_context
 
@@ -148,5 +197,23 @@ def build_context(d: Design) -> dict:
 
 
 def emit_header(d: Design) -> str:
+    """``N.h``: the macros, and the tables (header_only) or their extern declarations (split)."""
     return _env().get_template("header.h.j2").render(**build_context(d))
+
+
+def emit_c_source(d: Design) -> str | None:
+    """``N.c``: the table definitions of the split layout; None for ``c_layout: header_only``."""
+    if d.spec.output.c_layout != "split":
+        return None
+    return _env().get_template("source.c.j2").render(**build_context(d))
+
+
+def emit_c(d: Design) -> dict[str, str]:
+    """The C artifacts of ``d`` by file name: ``{"N.h": ..}``, plus ``"N.c"`` when split."""
+    name = d.spec.name
+    out = {f"{name}.h": emit_header(d)}
+    src = emit_c_source(d)
+    if src is not None:
+        out[f"{name}.c"] = src
+    return out
 

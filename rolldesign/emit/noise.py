@@ -179,7 +179,7 @@ _HEADER_RULES = _rules([
     (r"sm_(speed_mps|boundary_layer)", "exact"),
     (r"sm_(inverse_speed|brake_force_per_input)", "closed_form"),
     (r"sm_k", "gain_k"),
-    (r"sm_(robust_)?(s_row|eq_row|switching_gain)", "lmi"),
+    (r"sm_(robust_)?(s_row|eq_row|switching_gain)|sm_switching_gain_table", "lmi"),
 ])
 
 

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from rolldesign.design.compose import Design
-from rolldesign.emit.cformat import Naming, c_comment_text, c_float
+from rolldesign.emit.cformat import Naming, c_comment_text, c_count, c_float
 from rolldesign.emit.jsonout import _mat, _num, _vec
 
 
@@ -39,7 +39,7 @@ def _table_ctx(table, d: Design, scalar: str) -> list[dict]:
 def sliding_header_context(d: Design, nm: Naming, scalar: str) -> dict:
     sm = d.sliding
     ctx = {
-        "n_speeds": len(sm.speeds_mps),
+        "n_speeds": c_count(len(sm.speeds_mps)),
         "speeds": _row(sm.speeds_mps, scalar),
         "inverse_speeds": _row(1.0 / np.asarray(sm.speeds_mps, dtype=np.float64), scalar),
         "input": sm.input,
@@ -47,7 +47,8 @@ def sliding_header_context(d: Design, nm: Naming, scalar: str) -> dict:
         "input_is_yaw_moment": 1 if sm.input == "yaw_moment" else 0,
         "brake_force_per_input": c_float(sm.brake_force_per_input, scalar),
         "boundary_layer": c_float(sm.boundary_layer, scalar),
-        "interp_inverse": 1 if sm.speed_interpolation == "linear_in_inverse_speed" else 0,
+        # compared with the runtime's RD_SM_LINEAR_IN_SPEED 0u / RD_SM_LINEAR_IN_INVERSE_SPEED 1u
+        "interp_inverse": c_count(1 if sm.speed_interpolation == "linear_in_inverse_speed" else 0),
         "interp": sm.speed_interpolation,
         "surface_unit": sm.surface_unit,
         "normalization": sm.surface_normalization,

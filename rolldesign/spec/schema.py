@@ -600,6 +600,12 @@ class Output(_Model):
     # Scalar type of the C tables. `float` (default): tables in flash at half the size, and what
     # a Cortex-M4 FPU computes with; `double` for hosts or FPUs with double precision.
     c_scalar: Literal["float", "double"] = "float"
+    # Layout of the C artifacts (docs/header.md, "How to include it"). `split` (default): N.h
+    # declares the tables `extern const` beside the macros and N.c defines them, once in the
+    # image, each with the section hook N_CALIB_SECTION (calibration flash) and with external
+    # symbols the A2L's address update finds; `header_only`: the tables are `static const` in
+    # N.h, no .c to add to the build (one including unit per image).
+    c_layout: Literal["split", "header_only"] = "split"
 
 
 # --------------------------------------------------------------------------- top level
@@ -647,9 +653,22 @@ class Verification(_Model):
     points: Annotated[tuple[VerifiedPoint, ...], Field(min_length=1)]
 
 
+# The longest vehicle name: with the longest generated suffix (_PLAUSIBLE_MAX_ABS_ROLL_RAD, 27
+# characters with its '_') every C identifier of the header has at most 63 characters, the
+# significant length C99 guarantees for macros and internal identifiers (5.2.4.1; MISRA C:2012
+# rules 5.2, 5.4): identifiers that differ are distinct for every conforming compiler.
+# tests/test_c_names.py holds the emitters to it.
+MAX_NAME_LENGTH = 36
+
+
 class Spec(_Model):
     schema_version: Annotated[Literal[1], ExactInt]
-    name: Annotated[str, Field(min_length=1, max_length=48)]
+    # The vehicle's C prefix. Checked in rolldesign.spec.checks (with a message per rule); the
+    # pattern is for editors (`rolldesign schema`): lower case, a letter first, single '_'.
+    name: Annotated[str, Field(min_length=1, max_length=MAX_NAME_LENGTH, json_schema_extra={
+        "pattern": "^[a-z][a-z0-9]*(_[a-z0-9]+)*$",
+        "description": "The vehicle's C prefix (docs/spec.md#name): a lower-case C identifier, letters, digits and "
+                       "single '_', starting with a letter; not a C keyword, not the runtime's rd_ or rolldesign_."})]
     description: Annotated[str, Field(max_length=2000)] = ""
     vehicle: Vehicle
     uncertainty: Uncertainty

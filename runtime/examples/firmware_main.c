@@ -6,26 +6,31 @@
  */
 #include "rollover_controller.h"
 
-volatile float sensor_a_y_mps2;
-volatile float sensor_roll_rad;
-volatile unsigned int sensor_tick;       /* incremented by the 1 kHz timer */
-volatile float actuator_brake_force_n;   /* > 0: brake the right wheels */
-volatile unsigned int estimator_model;
+/* The driver stand-ins: what the ADC/CAN drivers write and the brake pressure controller reads
+ * (volatile: the hardware, not this loop, is the other side). */
+typedef struct firmware_io {
+    float sensor_a_y_mps2;
+    float sensor_roll_rad;
+    unsigned int sensor_tick;       /* incremented by the 1 kHz timer */
+    float actuator_brake_force_n;   /* > 0: brake the right wheels */
+    unsigned int estimator_model;
+} firmware_io;
 
 int main(void)
 {
+    static volatile firmware_io io; /* at block scope: only main uses it (MISRA C:2012 rule 8.9) */
     unsigned int last = 0u;
     if (rollover_init() != 0) {
         for (;;) {
         }
     }
     for (;;) {
-        if (sensor_tick != last) {
+        if (io.sensor_tick != last) {
             unsigned int sel = 0u;
-            last = sensor_tick;
-            actuator_brake_force_n =
-                (float)rollover_tick((rd_real_t)sensor_a_y_mps2, (rd_real_t)sensor_roll_rad, &sel, NULL);
-            estimator_model = sel;
+            last = io.sensor_tick;
+            io.actuator_brake_force_n =
+                (float)rollover_tick((rd_real_t)io.sensor_a_y_mps2, (rd_real_t)io.sensor_roll_rad, &sel, NULL);
+            io.estimator_model = sel;
         }
     }
 }

@@ -1,14 +1,16 @@
 /*
  * rollover_controller.c - integrating a generated header with the rolldesign runtime.
  *
- * The generated header holds `static const` tables: include it in exactly one translation unit
- * (this one), which builds the const config (flash) and owns the state (RAM).
+ * This unit builds the const config (flash) and owns the state (RAM). The tables are defined
+ * once, in the generated mmst_table2.c (output.c_layout: split, the default): link it too. (With
+ * c_layout: header_only they are `static const` in the header: include it in this unit only.)
  */
 #include "rollover_controller.h"
 
 #include "mmst_table2.h" /* generated: rolldesign synth specs/mmst_table2.yaml */
 
 /* Stop the build with a readable message if the header does not fit this runtime. */
+/* cppcheck-suppress misra-c2012-2.5 ; deviation RD-D5 (docs/misra.md): used by rolldesign_check.h */
 #define RD_CHECK_PREFIX MMST_TABLE2
 #include "rolldesign_check.h"
 
@@ -22,7 +24,7 @@ static unsigned long car_faults; /* ticks whose rd_step did not return RD_OK */
 
 int rollover_init(void)
 {
-    car_faults = 0ul;
+    car_faults = 0UL;
     return (int)rd_init(&car_state, &car_config);
 }
 
@@ -58,5 +60,5 @@ unsigned long rollover_faults(void)
 
 rd_real_t rollover_sample_time_s(void)
 {
-    return MMST_TABLE2_SAMPLE_TIME_S;
+    return car_config.sample_time_s; /* MMST_TABLE2_SAMPLE_TIME_S */
 }

@@ -18,10 +18,12 @@
  *      -DDRIVE_PLANT_HEADER='"drive_plant.h"' -I<runtime> -I<gen> rd_long_drive_test.c
  *      rolldesign_runtime.c -lm
  * Prints one "maneuver <t_s> <selected>" line per maneuver (the selection 0.5 s after its end)
- * and a summary of "key value" lines; exits 0 unless rd_init failed.
+ * and a summary of "key value" lines; exits 0 unless rd_init failed. MISRA C:2012
+ * (docs/misra.md): clean but for stdio, which a host test reports through (rule 21.6, RD-D6).
  */
 #include <math.h>
 #include <stdint.h>
+/* cppcheck-suppress misra-c2012-21.6 ; deviation RD-D6 (docs/misra.md): host test program */
 #include <stdio.h>
 
 #include RD_TEST_HEADER
@@ -51,53 +53,107 @@
 
 static const rd_config cfg = RD_CONFIG(RD_TEST_P, RD_TEST_PU);
 
+/* The costs seen at the checks: their maxima, and the checks that failed. */
+typedef struct drive_costs {
+    uint64_t checks;
+    uint64_t bad_checks;
+    double max_cost_i;
+    double max_cost_j;
+    double max_cost_min;
+} drive_costs;
+
 /* xorshift64*: a uniform double in [-1, 1). */
-static uint64_t rng_state = 0x9E3779B97F4A7C15u;
 static double uniform(void)
 {
+    static uint64_t rng_state = 0x9E3779B97F4A7C15u;
     uint64_t x = rng_state;
+    uint64_t top;
     x ^= x >> 12;
     x ^= x << 25;
     x ^= x >> 27;
     rng_state = x;
-    return (double)((x * 0x2545F4914F6CDD1Du) >> 11) * (2.0 / 9007199254740992.0) - 1.0;
+    top = (x * 0x2545F4914F6CDD1Du) >> 11;
+    return ((double)top * (2.0 / 9007199254740992.0)) - 1.0;
 }
 
 /* a_y of the maneuver at time s into it (0 outside). */
 static double maneuver(double s)
 {
     const double pi = 3.14159265358979323846;
-    return s >= 0.0 && s < DRIVE_MANEUVER_S ? DRIVE_MANEUVER_MPS2 * sin(2.0 * pi * 0.5 * s) : 0.0;
+    return ((s >= 0.0) && (s < DRIVE_MANEUVER_S)) ? (DRIVE_MANEUVER_MPS2 * sin(2.0 * pi * 0.5 * s)) : 0.0;
+}
+
+/* One check of every cost of st: finite (NaN fails the comparisons) and not negative, and
+ * cost_min the smallest I. */
+static void check_costs(const rd_state *st, drive_costs *c)
+{
+    unsigned int i;
+    double lo = (double)st->cost_i[0];
+    ++c->checks;
+    for (i = 0u; i < cfg.n_models; ++i) {
+        double ci = (double)st->cost_i[i];
+        double cj = (double)st->cost_j[i];
+        if (!((ci >= 0.0) && (ci <= 1e300)) || !((cj >= 0.0) && (cj <= 1e300))) {
+            ++c->bad_checks;
+        }
+        c->max_cost_i = (ci > c->max_cost_i) ? ci : c->max_cost_i;
+        c->max_cost_j = (cj > c->max_cost_j) ? cj : c->max_cost_j;
+        lo = (ci < lo) ? ci : lo;
+    }
+    if (!(lo <= (double)st->cost_min) || !(lo >= (double)st->cost_min)) { /* lo != cost_min */
+        ++c->bad_checks;
+    }
+    c->max_cost_min = (lo > c->max_cost_min) ? lo : c->max_cost_min;
+}
+
+/* The number of samples in t_s seconds at rate_hz, rounded. */
+static uint64_t samples(double t_s, double rate_hz)
+{
+    double n = (t_s * rate_hz) + 0.5;
+    return (uint64_t)n;
 }
 
 int main(void)
 {
     static rd_state st;
     /* the nominal rate (the float header's 0.001f is 1.00000005e-3 s) */
-    const double rate_hz = floor(1.0 / (double)cfg.sample_time_s + 0.5), ts = 1.0 / rate_hz;
-    const uint64_t n = (uint64_t)(DRIVE_HOURS * 3600.0 * rate_hz + 0.5);
-    const uint64_t n_change = (uint64_t)(DRIVE_CHANGE_S * rate_hz + 0.5);
-    const uint64_t spike_every = (uint64_t)(DRIVE_SPIKE_EVERY_S * rate_hz + 0.5);
+    const double rate_hz = floor((1.0 / (double)cfg.sample_time_s) + 0.5);
+    const double ts = 1.0 / rate_hz;
+    const uint64_t n = samples(DRIVE_HOURS * 3600.0, rate_hz);
+    const uint64_t n_change = samples(DRIVE_CHANGE_S, rate_hz);
+    const uint64_t spike_every = samples(DRIVE_SPIKE_EVERY_S, rate_hz);
     const double sd_ay = 0.05 * 1.7320508075688772;       /* uniform: std = half-width / sqrt 3 */
     const double sd_phi = 0.2 * 0.017453292519943295 * 1.7320508075688772;
     volatile double zero = 0.0;
     double x[2] = {0.0, 0.0};
-    double t_next = DRIVE_EVERY_1_S, t_start = -1.0e9;
-    uint64_t k, checks = 0u, bad_checks = 0u, spikes = 0u, not_ok = 0u, switches = 0u;
-    double max_cost_i = 0.0, max_cost_j = 0.0, max_cost_min = 0.0;
+    double t_next = DRIVE_EVERY_1_S;
+    double t_start = -1.0e9;
+    uint64_t k;
+    uint64_t spikes = 0u;
+    uint64_t not_ok = 0u;
+    uint64_t switches = 0u;
+    drive_costs costs = {0u, 0u, 0.0, 0.0, 0.0};
     int recorded = 1;
+    int status = 0;
     rd_output o;
 
     if (rd_init(&st, &cfg) != RD_OK) {
-        printf("rd_init failed\n");
-        return 1;
+        (void)printf("rd_init failed\n");
+        status = 1;
     }
-    for (k = 0u; k < n; ++k) {
+    for (k = 0u; (status == 0) && (k < n); ++k) {
         const double t = (double)k * ts;
-        const int b = k >= n_change;
-        const double *ad = plant_ad[b], *bd = plant_bd[b];
-        double ay, ay_m, phi_m, x0;
+        const double *ad = plant_ad[0];
+        const double *bd = plant_bd[0];
+        double ay;
+        double ay_m;
+        double phi_m;
+        double x0;
         rd_status s;
+        if (k >= n_change) { /* the car was loaded */
+            ad = plant_ad[1];
+            bd = plant_bd[1];
+        }
         if (t >= t_next) { /* the next maneuver starts */
             t_start = t_next;
             recorded = 0;
@@ -111,9 +167,9 @@ int main(void)
             }
         }
         ay = maneuver(t - t_start);
-        ay_m = ay + sd_ay * uniform();
-        phi_m = x[0] + sd_phi * uniform();
-        if (k > 0u && k % spike_every == 0u) {
+        ay_m = ay + (sd_ay * uniform());
+        phi_m = x[0] + (sd_phi * uniform());
+        if ((k > 0u) && ((k % spike_every) == 0u)) {
             switch ((k / spike_every) % 5u) {
             case 0u: ay_m = 3.2e3; break;
             case 1u: phi_m = 1e4; break;
@@ -124,47 +180,33 @@ int main(void)
             ++spikes;
         }
         s = rd_step(&st, (rd_real_t)ay_m, (rd_real_t)phi_m, &o);
-        not_ok += s != RD_OK ? 1u : 0u;
-        switches += o.switched != 0u ? 1u : 0u;
+        not_ok += (s != RD_OK) ? 1u : 0u;
+        switches += (o.switched != 0u) ? 1u : 0u;
         /* the plant (double), driven by the true a_y */
         x0 = x[0];
-        x[0] = ad[0] * x0 + ad[1] * x[1] + bd[0] * ay;
-        x[1] = ad[2] * x0 + ad[3] * x[1] + bd[1] * ay;
-        if (!recorded && t >= t_start + DRIVE_MANEUVER_S + 0.5) {
-            printf("maneuver %.3f %u\n", t_start, o.selected);
+        x[0] = (ad[0] * x0) + (ad[1] * x[1]) + (bd[0] * ay);
+        x[1] = (ad[2] * x0) + (ad[3] * x[1]) + (bd[1] * ay);
+        if ((recorded == 0) && (t >= (t_start + DRIVE_MANEUVER_S + 0.5))) {
+            (void)printf("maneuver %.3f %u\n", t_start, o.selected);
             recorded = 1;
         }
-        if (k % DRIVE_CHECK_EVERY == 0u) {
-            unsigned int i;
-            double lo = (double)st.cost_i[0];
-            ++checks;
-            for (i = 0u; i < cfg.n_models; ++i) {
-                double ci = (double)st.cost_i[i], cj = (double)st.cost_j[i];
-                /* finite (NaN fails the comparisons) and not negative */
-                if (!(ci >= 0.0 && ci <= 1e300) || !(cj >= 0.0 && cj <= 1e300)) {
-                    ++bad_checks;
-                }
-                max_cost_i = ci > max_cost_i ? ci : max_cost_i;
-                max_cost_j = cj > max_cost_j ? cj : max_cost_j;
-                lo = ci < lo ? ci : lo;
-            }
-            if (lo != (double)st.cost_min) {
-                ++bad_checks;
-            }
-            max_cost_min = lo > max_cost_min ? lo : max_cost_min;
+        if ((k % DRIVE_CHECK_EVERY) == 0u) {
+            check_costs(&st, &costs);
         }
     }
-    printf("steps %llu\n", (unsigned long long)n);
-    printf("change_step %llu\n", (unsigned long long)n_change);
-    printf("spikes %llu\n", (unsigned long long)spikes);
-    printf("not_ok %llu\n", (unsigned long long)not_ok);
-    printf("rejected %lu\n", (unsigned long)st.rejected);
-    printf("checks %llu\n", (unsigned long long)checks);
-    printf("bad_checks %llu\n", (unsigned long long)bad_checks);
-    printf("max_cost_i %.9g\n", max_cost_i);
-    printf("max_cost_j %.9g\n", max_cost_j);
-    printf("max_cost_min %.9g\n", max_cost_min);
-    printf("switches %llu\n", (unsigned long long)switches);
-    printf("final_selected %u\n", o.selected);
-    return 0;
+    if (status == 0) {
+        (void)printf("steps %llu\n", (unsigned long long)n);
+        (void)printf("change_step %llu\n", (unsigned long long)n_change);
+        (void)printf("spikes %llu\n", (unsigned long long)spikes);
+        (void)printf("not_ok %llu\n", (unsigned long long)not_ok);
+        (void)printf("rejected %lu\n", (unsigned long)st.rejected);
+        (void)printf("checks %llu\n", (unsigned long long)costs.checks);
+        (void)printf("bad_checks %llu\n", (unsigned long long)costs.bad_checks);
+        (void)printf("max_cost_i %.9g\n", costs.max_cost_i);
+        (void)printf("max_cost_j %.9g\n", costs.max_cost_j);
+        (void)printf("max_cost_min %.9g\n", costs.max_cost_min);
+        (void)printf("switches %llu\n", (unsigned long long)switches);
+        (void)printf("final_selected %u\n", o.selected);
+    }
+    return status;
 }
