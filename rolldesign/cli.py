@@ -122,8 +122,15 @@ def _run(fn):
         raise typer.Exit(70)
 
 
+def _warning_lines(problem: Problem) -> list[str]:
+    """``warning: FILE:LINE: KEY: message`` (an error's location, prefixed ``warning:``), wrapped
+    to _WIDTH columns as synth's warnings are."""
+    return _wrap("warning: " + problem.format().removeprefix("error: "))
+
+
 def _load_all(paths: list[Path]):
-    """Load every spec, reporting the problems of all of them at once."""
+    """Load every spec, reporting the problems of all of them at once; the plausibility warnings
+    of the specs that load (a unit mistake, ``LoadedSpec.warnings``) go to stderr first."""
     from rolldesign.spec.loader import load_spec
 
     loaded, problems = [], []
@@ -132,6 +139,10 @@ def _load_all(paths: list[Path]):
             loaded.append(load_spec(p))
         except SpecError as exc:
             problems.extend(exc.problems)
+    for ls in loaded:
+        for w in ls.warnings:
+            for line in _warning_lines(w):
+                typer.echo(line, err=True)
     if problems:
         raise SpecError(problems)
     names: dict[str, tuple[str, str]] = {}
@@ -179,8 +190,19 @@ def _design_located(ls):
                 return design(ls.spec, source_name=ls.source_name, progress=lambda _s, done, total: prog(done, total))
             return design(ls.spec, source_name=ls.source_name, progress=_DesignHeartbeat(ls.spec, n))
     except RolldesignError as exc:
-        _locate(exc, ls)
+        _locate_design_error(exc, ls)
         raise
+
+
+def _locate_design_error(exc: RolldesignError, ls) -> None:
+    """A design's error located in its spec's file, the spec's implausible values named first."""
+    _locate(exc, ls)
+    if ls.warnings:
+        # A unit mistake (a 2.2 kg car) makes the design fail in its own terms (an RK4 time
+        # step, a gain): name the implausible values first, as the likely cause.
+        exc.problems = tuple(dataclasses.replace(w, message="implausible (the warning above), most likely the "
+                                                            "cause of the design's failure below")
+                             for w in ls.warnings) + exc.problems
 
 
 class _DesignHeartbeat:
@@ -228,16 +250,27 @@ def _verify_located(d, ls):
         raise
 
 
-def _build(paths: list[Path]):
-    """``({relative path: text}, {unit N: NoiseModel}, [(LoadedSpec, Design)])`` of every spec."""
+def _build(paths: list[Path], *, where=None):
+    """``({relative path: text}, {unit N: NoiseModel}, [(LoadedSpec, Design)])`` of every spec;
+    ``where`` (a ``fleet.Where``): each spec designed on a dask worker (the same designs)."""
     from rolldesign.emit import emit_all
     from rolldesign.emit.noise import noise_model
 
     files: dict[str, str] = {}
     models = {}
     designs = []
-    for ls in _load_all(paths):
-        d = _design_located(ls)
+    loaded = _load_all(paths)
+    remote = None
+    if where is not None:
+        from rolldesign.analysis.fleet import ToDesign, design_fleet
+
+        try:
+            remote = design_fleet([ToDesign(spec=ls.spec, source_name=ls.source_name) for ls in loaded], where)
+        except RolldesignError as exc:
+            _fleet_error(exc, loaded)
+            raise
+    for k, ls in enumerate(loaded):
+        d = _design_located(ls) if remote is None else remote[k]
         files.update(emit_all(d))
         models[d.spec.name] = noise_model(d)
         designs.append((ls, d))
@@ -426,8 +459,16 @@ def _summary_warnings(s, source: str) -> list[str]:
 def synth(
     specs: Optional[List[Path]] = typer.Argument(None, readable=False, help="Spec files (default: every specs/*.yaml)."),
     out: Path = typer.Option(Path("generated"), "--out", "-o", readable=False, help="Output directory."),
+    workers: Optional[int] = typer.Option(
+        None, "--workers", min=1, max=1024, help="Design the specs on a local dask cluster of N processes, one spec "
+                                                 "per task (default: in this process). Same files."),
+    scheduler: Optional[str] = typer.Option(
+        None, "--scheduler", metavar="ADDRESS", help="Design the specs on the workers of an existing dask scheduler "
+                                                     "(tcp://host:8786). Same files."),
 ) -> None:
-    """Design the controllers and write N/N.h, N/N.json and N/N.a2l under --out for each spec N.
+    """Design the controllers and write N/N.h, N/N.c, N/N.json and N/N.a2l under --out for each spec N.
+
+    (N/N.c holds the tables; with output.c_layout: header_only they are in N/N.h and there is no N/N.c.)
 
     Nothing is written unless every spec validates and designs. Then, per spec, a table of the
     gains (K, the binding scenario of the design set, its peak |LTR| and the margin to
@@ -446,7 +487,14 @@ def synth(
         from rolldesign.artifacts import read_existing, write_artifacts
         from rolldesign.emit.golden import unit_within_noise
 
-        files, models, designs = _build(_spec_paths(specs))
+        if workers is not None and scheduler is not None:
+            raise SpecError("synth: give --workers N or --scheduler ADDRESS, not both")
+        where = None
+        if workers is not None or scheduler is not None:
+            from rolldesign.analysis.fleet import Where
+
+            where = Where(workers=workers, scheduler=scheduler)
+        files, models, designs = _build(_spec_paths(specs), where=where)
         # A unit whose files on disk mean the same (differ only by floating-point noise: another
         # CPU's BLAS kernels) is left as it is, so regenerating elsewhere makes no git diff.
         on_disk = read_existing(files, out)
@@ -820,16 +868,19 @@ def _controller_choices(names: Optional[List[str]], sliding_table: str, sliding_
 @app.command(context_settings=CONTEXT)
 def simulate(
     spec: Path = typer.Argument(..., readable=False, help="Spec file."),
-    maneuver: str = typer.Option(..., "--maneuver", "-m", help="A key of the spec's `maneuvers:`."),
+    maneuver: str = typer.Option(
+        ..., "--maneuver", "-m",
+        help="A key of the spec's `maneuvers:`, or a library maneuver with its defaults (step_steer, sine, elk, "
+             "double_lane_change, fishhook, sine_with_dwell, j_turn; docs/maneuvers.md)."),
     speed: Optional[float] = typer.Option(None, "--speed", help="Entry speed, m/s [default: limits.max_speed_mps]."),
     fraction: float = typer.Option(1.0, "--fraction",
                                    help="Amplitude as a fraction of limits.max_steering_wheel_angle_deg."),
     cg_height: Optional[float] = typer.Option(
-        None, "--cg-height", help="True CG height, m, on the grid or not [default: the grid's first (lowest)]."),
+        None, "--cg-height", help="True CG height, m, on the grid or not [default: the grid's worst case (highest)]."),
     roll_stiffness: Optional[float] = typer.Option(
-        None, "--roll-stiffness", help="True roll stiffness, N m/rad [default: the grid's first]."),
+        None, "--roll-stiffness", help="True roll stiffness, N m/rad [default: the worst case's (the softest)]."),
     roll_damping: Optional[float] = typer.Option(
-        None, "--roll-damping", help="True roll damping, N m s/rad [default: the grid's first]."),
+        None, "--roll-damping", help="True roll damping, N m s/rad [default: the worst case's (the least)]."),
     controllers: Optional[List[str]] = typer.Option(
         None, "--controller", "-c",
         help="none, robust, adaptive or sliding; repeat or comma-separate [default: every one the spec designs]."),
@@ -848,13 +899,15 @@ def simulate(
     duration: Optional[float] = typer.Option(None, "--duration", help="Run length, s [default: design.duration_s]."),
     out: Path = typer.Option(Path("build"), "--out", "-o", readable=False, help="Output directory."),
 ) -> None:
-    """Closed-loop simulation of one maneuver: true vehicle, estimator bank in the loop, each
-    controller; writes N/simulate_<maneuver>.csv (every signal) and PNG plots under --out and
-    prints a summary table.
+    """Closed-loop simulation of one maneuver: true vehicle (default: the grid's worst case),
+    estimator bank in the loop, each controller; writes N/simulate_<maneuver>.csv (every signal)
+    and PNG plots under --out and prints a summary table, values over a limit marked `!`.
 
     Examples:
 
       rolldesign simulate specs/mmst_table2.yaml --maneuver elk
+
+      rolldesign simulate specs/mmst_table2.yaml -m fishhook        # a library maneuver, not in the spec
 
       rolldesign simulate specs/mmst_table2.yaml -m elk --cg-height 0.72 -c robust,adaptive
 
@@ -868,14 +921,21 @@ def simulate(
         from rolldesign.sim.controllers import Sensors
         from rolldesign.model.vehicle import RollParams
         from rolldesign.analysis import simulate as sim_mod
+        from rolldesign.spec.checks import kmh
 
         (ls,) = _load_all([spec])
-        base = sim_mod.default_truth(ls.spec)
+        base = sim_mod.worst_case_truth(ls.spec)
         truth = RollParams(h=base.h if cg_height is None else cg_height,
                            k=base.k if roll_stiffness is None else roll_stiffness,
                            c=base.c if roll_damping is None else roll_damping)
         case = sim_mod.make_case(ls.spec, maneuver, fraction=fraction, speed_mps=speed, truth=truth,
                                  duration_s=duration)  # checks the options before the (slower) design
+        vmax = ls.spec.limits.max_speed_mps
+        if case.speed_mps > vmax:
+            for line in _wrap(f"warning: {ls.source_name}: --speed {case.speed_mps:g} m/s ({kmh(case.speed_mps)} km/h) "
+                              f"is above limits.max_speed_mps = {vmax:g} m/s ({kmh(vmax)} km/h): the design does "
+                              "not cover it"):
+                typer.echo(line, err=True)
         d = _design_located(ls)
         choices = _controller_choices(controllers, sliding_table, sliding_model, d)
         sensors = Sensors(noise_std_ay_mps2=noise_std_ay, noise_std_phi_rad=math.radians(noise_std_roll),
@@ -898,8 +958,20 @@ def simulate(
         if mc is not None:
             files[f"{name}/{prefix}_monte_carlo.csv"] = sim_mod.monte_carlo_csv(mc, sim.grid_h)
         written = write_artifacts(files, out)
-        _info(sim_mod.describe_case(sim, d.spec))
-        _info(sim_mod.text_table(sim_mod.SUMMARY_COLUMNS, sim_mod.summary_rows(sim)))
+        for line in _wrap(sim_mod.describe_case(sim, d.spec)):
+            _info(line)
+        defaulted = [n for n, v in (("h", cg_height), ("k", roll_stiffness), ("c", roll_damping)) if v is None]
+        if defaulted:
+            which = "the true vehicle is" if len(defaulted) == 3 else f"true {', '.join(defaulted)} from"
+            what = ("(its only point)" if len(d.points) == 1 else
+                    "(highest CG, softest and least damped suspension: the robust gain's design point)")
+            for line in _wrap(f"{which} the grid's worst case h={base.h:g} m k={base.k:g} c={base.c:g} {what}; "
+                              "--cg-height, --roll-stiffness, --roll-damping choose another"):
+                _info(line)
+        _info("")
+        red = (lambda text: typer.style(text, fg="red", bold=True)) if sys.stdout.isatty() else None
+        for line in sim_mod.summary_lines(sim_mod.summary_table(sim, d.spec), width=_WIDTH, flag_style=red):
+            _info(line)
         cap, over = sim_mod.over_brake_capacity(sim, d.spec)
         if over:  # one warning (wrapped as synth's): the runs that brake harder than the tyres can
             runs = ", ".join(f"{label} {peak:.0f} N" for label, peak in over)
@@ -920,6 +992,54 @@ def simulate(
     _run(body)
 
 
+_MAX_PLOT_BYTES = 16 << 20  # a verify plot is some 100 kB
+
+
+def _note(msg: str) -> None:
+    """One line on stderr (progress and notes: stdout keeps the results), none under --quiet."""
+    if not _State.quiet:
+        typer.echo(msg, err=True)
+
+
+def _reused_verify(d, out: Path):
+    """The ``VerifySummary`` of ``out/N/verify.json`` if it is of this very spec (same canonical
+    SHA-256 and rolldesign version), with the plots beside it; else None. A file that cannot be
+    used (unreadable, not JSON, another spec or version) is named in one line on stderr."""
+    import stat
+
+    from rolldesign.analysis.verify_summary import VerifyJsonError, load_verify_json
+
+    path = out / d.spec.name / "verify.json"
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None  # no earlier run: nothing to say
+    try:
+        if not stat.S_ISREG(st.st_mode):
+            raise VerifyJsonError("not a regular file")
+        if st.st_size > _MAX_ARTIFACT_BYTES:
+            raise VerifyJsonError(f"larger than {_MAX_ARTIFACT_BYTES >> 20} MiB")
+        try:
+            text = path.read_bytes()
+        except OSError as e:
+            raise VerifyJsonError(f"cannot read it: {e.strerror or e}") from None
+        summary = load_verify_json(text, spec_sha256=d.spec_sha256)
+    except VerifyJsonError as e:
+        _note(f"report: ignoring {path}: {e}; running verify")
+        return None
+    plots = {}
+    for name in summary.plot_names:
+        png = path.parent / name
+        try:
+            if png.is_file() and not png.is_symlink() and png.stat().st_size <= _MAX_PLOT_BYTES:
+                plots[name] = png.read_bytes()
+        except OSError:
+            pass  # a missing plot leaves the page without it, not without the result
+    summary = load_verify_json(text, spec_sha256=d.spec_sha256, plots=plots)
+    _note(f"report: reusing {path} (same spec hash)")
+    return dataclasses.replace(summary, reused=True)
+
+
 @app.command(context_settings=CONTEXT)
 def report(
     specs: Optional[List[Path]] = typer.Argument(None, readable=False, help="Spec files (default: every specs/*.yaml)."),
@@ -931,17 +1051,28 @@ def report(
     duration: Optional[float] = typer.Option(None, "--duration",
                                              help="Length of the maneuver simulations, s [default: design.duration_s]."),
     with_verify: bool = typer.Option(True, "--verify/--no-verify",
-                                     help="Run `verify` and show its result (about a minute for the paper's spec)."),
+                                     help="Show the adversarial verification: an earlier run's OUT/N/verify.json of "
+                                          "the same spec, else run `verify` (minutes) and write it there."),
+    reuse: bool = typer.Option(True, "--reuse/--no-reuse",
+                               help="--no-reuse: run `verify` even when OUT/N/verify.json is of the same spec."),
 ) -> None:
-    """One self-contained HTML page per spec, N/report.html under --out: the spec, the estimator
-    bank, the gain table, the LMI margins, the paper reproductions, the simulations of the
-    spec's maneuvers for every controller, and the adversarial verification (`verify`).
+    """One self-contained HTML page per spec, N/report.html under --out: the verdict first (the
+    design set's margins, verify's result, the closed loop at the worst case, the gain schedule
+    and peak |LTR_d| against CG height), then the spec, the estimator bank, the gain table, the
+    LMI margins, the simulations of the spec's maneuvers at the worst-case grid point for every
+    controller, the braking cost of adaptive against robust, and the adversarial verification.
+
+    `verify` is not run again when OUT/N/verify.json (as `rolldesign verify --out OUT` writes it)
+    is of the same spec (canonical SHA-256) and rolldesign version; otherwise it runs and its
+    verify.json and plots are written beside the page.
 
     Examples:
 
       rolldesign report specs/mmst_table2.yaml
 
-      rolldesign report --out build/reports
+      rolldesign verify specs/my_car.yaml && rolldesign report specs/my_car.yaml
+
+      rolldesign report --out build/reports --no-verify
     """
 
     def body():
@@ -949,19 +1080,32 @@ def report(
 
         from rolldesign.artifacts import write_artifacts
         from rolldesign.analysis import report as rep
+        from rolldesign.analysis.verify_summary import summary_of_files
 
         files = {}
         for ls in _load_all(_spec_paths(specs)):
             d = _design_located(ls)
-            verified = _verify_located(d, ls) if with_verify and d.gains is not None else None
+            verified = None
+            if with_verify and d.gains is not None:
+                verified = _reused_verify(d, out) if reuse else None
+                if verified is None:
+                    from rolldesign.analysis.verify import verify_files
+
+                    vfiles = verify_files(_verify_located(d, ls))
+                    files.update(vfiles)
+                    verified = summary_of_files(vfiles, spec_name=d.spec.name, spec_sha256=d.spec_sha256)
             with _Progress(f"{d.spec.name}: simulating") as prog:
                 content = rep.report_content(d, monte_carlo_runs=monte_carlo, noise_std_ay_mps2=noise_std_ay,
                                              noise_std_phi_rad=math.radians(noise_std_roll), duration_s=duration,
-                                             progress=prog, verify_result=verified)
+                                             progress=prog, verify=verified)
             files[f"{d.spec.name}/report.html"] = rep.render_html(content)
         write_artifacts(files, out)
         for rel in sorted(files):
-            _info(f"wrote {out / rel}")
+            if rel.endswith((".html", ".json")):
+                _info(f"wrote {out / rel}")
+        plots = sum(rel.endswith(".png") for rel in files)
+        if plots:
+            _info(f"wrote {plots} verify plot(s) beside verify.json")
 
     _run(body)
 
@@ -984,52 +1128,104 @@ def hoist_global_flags(argv: list[str]) -> list[str]:
 
 @app.command(context_settings=CONTEXT)
 def verify(
-    spec: Path = typer.Argument(..., readable=False, help="Spec file (with a design section)."),
+    specs: List[Path] = typer.Argument(..., readable=False, help="Spec files (with a design section)."),
     out: Path = typer.Option(Path("build"), "--out", "-o", readable=False, help="Output directory: writes N/verify.json and plots."),
     save_worst: Optional[Path] = typer.Option(
         None, "--save-worst", readable=False, help="Also write every worst input above the LTR limit to this directory, one "
                                    "N_p<index>_v<speed>_<controller>.csv each (the `recorded` maneuver's format)."),
+    workers: Optional[int] = typer.Option(
+        None, "--workers", min=1, max=1024, help="Run the cases (spec, grid point, speed, controller) on a local dask "
+                                                 "cluster of N processes (default: in this process). Same results."),
+    scheduler: Optional[str] = typer.Option(
+        None, "--scheduler", metavar="ADDRESS", help="Run the cases on the workers of an existing dask scheduler "
+                                                     "(tcp://host:8786). Same results."),
 ) -> None:
     """Search the steering input within the angle and rate limits that maximises peak |LTR_d|
     against the designed controllers, at every grid point and design speed (a global search on the
     batched simulator, refined by CasADi + IPOPT, every input re-simulated with the exact switched
-    loop). Settings: the spec's `verify` section (docs/verify.md).
+    loop). Settings: the spec's `verify` section (docs/verify.md). With --workers or --scheduler
+    the cases run as dask tasks; the results (verify.json, plots) are byte for byte the same.
 
-    Exit 0 if no controlled case breaks limits.ltr_limit, 1 if one does, 2 on bad input, 3 if
-    the design fails.
+    Exit 0 if no controlled case breaks limits.ltr_limit, 1 if one does, 2 on bad input (or an
+    unreachable scheduler), 3 if the design fails.
 
     Examples:
 
       rolldesign verify specs/mmst_table2.yaml
 
       rolldesign verify specs/mmst_table2.yaml --out build/verify --save-worst build/worst
+
+      rolldesign verify specs/*.yaml --workers 2
     """
 
     def body():
         from rolldesign.artifacts import write_artifacts
         from rolldesign.analysis.verify import CONTROLLED, summary_table, verify_files, worst_input_files
 
-        (ls,) = _load_all([spec])
-        result = _verify_located(_design_located(ls), ls)
-        files = verify_files(result)
-        worst = worst_input_files(result) if save_worst is not None else {}
-        write_artifacts(files, out)
-        if worst:
-            write_artifacts(worst, save_worst)
-        _info(summary_table(result))
-        for w in result.warnings:
-            if not _State.quiet:
-                typer.echo(f"warning: {w}", err=True)
-        _info(f"wrote {out / result.spec_name / 'verify.json'} and {len(files) - 1} plot(s)")
-        if save_worst is not None:
-            _info(f"wrote {len(worst)} worst input(s) to {save_worst}" if worst else
-                  "no input above the LTR limit: nothing written for --save-worst")
-        if result.breaks_limit:
-            n = sum(c.breaks_limit for c in result.cases if c.controller in CONTROLLED)
-            typer.echo(f"verify: {n} controlled case(s) exceed limits.ltr_limit = {result.ltr_limit:g}", err=True)
+        if workers is not None and scheduler is not None:
+            raise SpecError("verify: give --workers N or --scheduler ADDRESS, not both")
+        loaded = _load_all(list(specs))
+        if workers is None and scheduler is None:
+            done = [(r, verify_files(r)) for r in (_verify_located(_design_located(ls), ls) for ls in loaded)]
+        else:  # designed on the workers, and the plots rendered there
+            done = [(f.result, f.files) for f in _verify_fleet_located(loaded, workers=workers, scheduler=scheduler)]
+        results = [r for r, _ in done]
+        breaks = 0
+        for result, files in done:
+            worst = worst_input_files(result) if save_worst is not None else {}
+            write_artifacts(files, out)
+            if worst:
+                write_artifacts(worst, save_worst)
+            _info(summary_table(result))
+            for w in result.warnings:
+                if not _State.quiet:
+                    typer.echo(f"warning: {w}", err=True)
+            _info(f"wrote {out / result.spec_name / 'verify.json'} and {len(files) - 1} plot(s)")
+            if save_worst is not None:
+                _info(f"wrote {len(worst)} worst input(s) to {save_worst}" if worst else
+                      "no input above the LTR limit: nothing written for --save-worst")
+            if result.breaks_limit:
+                n = sum(c.breaks_limit for c in result.cases if c.controller in CONTROLLED)
+                name = f" {result.spec_name}:" if len(results) > 1 else ""
+                typer.echo(f"verify:{name} {n} controlled case(s) exceed limits.ltr_limit = {result.ltr_limit:g}",
+                           err=True)
+                breaks += 1
+        if breaks:
             raise typer.Exit(1)
 
     _run(body)
+
+
+def _fleet_error(exc: RolldesignError, loaded) -> None:
+    """A fleet's error located in the spec it names (``design_index``), as in one process."""
+    k = getattr(exc, "design_index", None)
+    if k is not None:
+        (_locate_design_error if getattr(exc, "in_design", False) else _locate)(exc, loaded[k])
+
+
+def _verify_fleet_located(loaded, *, workers, scheduler):
+    """``fleet.verify_fleet`` of the specs (each designed on a worker) on a local cluster or a
+    scheduler, one heartbeat line per case in case order on stderr (nothing under --quiet), a
+    failing spec's or case's error located in its spec's file; an unreachable scheduler is exit 2."""
+    from types import SimpleNamespace
+
+    from rolldesign.analysis.fleet import ToDesign, Where, verify_fleet
+
+    beats: dict[int, _Heartbeat] = {}
+
+    def on_case(k, done, cases, case):
+        if _State.quiet:
+            return
+        if case is None:
+            beats[k] = _Heartbeat(SimpleNamespace(spec=loaded[k].spec))  # (it reads the spec only)
+        beats[k].on_case(done, cases, case)
+
+    try:
+        return verify_fleet([ToDesign(spec=ls.spec, source_name=ls.source_name) for ls in loaded],
+                            Where(workers=workers, scheduler=scheduler), on_case=on_case)
+    except RolldesignError as exc:
+        _fleet_error(exc, loaded)
+        raise
 
 
 _MAX_ARTIFACT_BYTES = 256 << 20  # a 4096-model bank's JSON is some 10 MB
@@ -1106,6 +1302,10 @@ def diff(
                            else load_spec(p))
             except SpecError as exc:
                 problems.extend(exc.problems)
+        for v in read.values():
+            for w in getattr(v, "warnings", ()):  # a spec's plausibility warnings (not a JSON side's)
+                for line in _warning_lines(w):
+                    typer.echo(line, err=True)
         if problems:
             raise SpecError(problems)
         designed = {p: side_from_design(_design_located(v), source=v.source_name)

@@ -74,6 +74,7 @@ def _admissible(delta, space):
 
 
 # --------------------------------------------------------------------------- the search
+@pytest.mark.slow
 def test_same_seed_same_result_and_seeds_follow_the_case():
     d = design_for("mmst_table2", overrides={"uncertainty": {"cg_height_m": [0.85]}})
     space = _space(d)
@@ -103,6 +104,7 @@ def test_same_seed_same_result_and_seeds_follow_the_case():
 
 
 @pytest.mark.parametrize("families", [adv.FAMILIES, ("bang_bang", "resonant")])
+@pytest.mark.slow
 def test_finds_the_l1_worst_input_of_a_linear_loop(families):
     """Threshold 0 at constant speed: the loop is linear, no input with |delta| <= delta_max exceeds
     delta_max x L1 (gains.certified_peak_ltr), and with a loose rate limit its bang-bang worst input
@@ -142,6 +144,7 @@ def test_at_least_the_design_set(h085):
 
 
 # --------------------------------------------------------------------------- the lever
+@pytest.mark.slow
 def test_lever_gain_holds_when_resimulated():
     """Threshold 0: more gain always helps, so a gain holds the worst input; the numpy reference
     simulator confirms it holds at that gain and breaks at the design gain."""
@@ -184,6 +187,7 @@ def test_lever_threshold_binds(h085):
 
 
 # --------------------------------------------------------------------------- --save-worst
+@pytest.mark.slow
 def test_save_worst_files_parse_respect_limits_and_reproduce(tmp_path, h085):
     d, res = h085
     spec = tmp_path / "mmst_table2.yaml"

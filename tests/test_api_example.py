@@ -28,6 +28,7 @@ def problems(changes, base=None) -> list[str]:
 
 
 # --------------------------------------------------------------------------- docs
+@pytest.mark.slow
 def test_the_snippets_of_docs_api_md_run_in_order(monkeypatch, capsys):
     # They read specs/ and generated/ relative to the repository root, and write nothing.
     monkeypatch.chdir(ROOT)
@@ -40,6 +41,7 @@ def test_the_snippets_of_docs_api_md_run_in_order(monkeypatch, capsys):
     assert "a controlled case breaks the limit:" in out and "uncertainty.roll_stiffness_nm_per_rad[0]" in out
 
 
+@pytest.mark.slow
 def test_the_sweep_example_plots_the_gains_against_the_mass(tmp_path):
     spec = tmp_path / "small.yaml"
     spec.write_text(spec_text("mmst_table2", overrides={

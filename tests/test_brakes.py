@@ -150,6 +150,7 @@ def test_a_limit_above_f_max_is_named(tmp_path):
             "tyres' limit") in _flat(r.stderr)
 
 
+@pytest.mark.slow
 def test_simulate_warns_when_a_run_brakes_harder_than_the_tyres(tmp_path):
     spec = _write(tmp_path, {"uncertainty": {"cg_height_m": [0.5]}, "design": {"duration_s": 2.0},
                              "vehicle": {"tyre_road_friction": 0.2}})

@@ -42,11 +42,13 @@ def test_validate_ok_and_bad(tmp_path):
     assert f"{bad}:" in r.output  # file (and line) named
 
 
+@pytest.mark.slow
 def test_golden_check_passes_on_committed_artifacts():
     r = run("check", *SPECS, "--out", ROOT / "generated")
     assert r.exit_code == 0, r.output
 
 
+@pytest.mark.slow
 def test_synth_over_the_committed_artifacts_changes_no_byte(tmp_path):
     # Regenerating on any machine (other BLAS kernels) makes no git diff: files whose content is
     # the same within floating-point noise are left as they are (issue 11).
@@ -59,6 +61,7 @@ def test_synth_over_the_committed_artifacts_changes_no_byte(tmp_path):
             assert (out / f.relative_to(ROOT / "generated")).read_bytes() == f.read_bytes(), f
 
 
+@pytest.mark.slow
 def test_fresh_synth_means_what_is_committed(tmp_path):
     r = run("synth", *SPECS, "--out", tmp_path)
     assert r.exit_code == 0, r.output

@@ -159,6 +159,7 @@ def test_threshold_0_brakes_throughout_the_drive(always_on):
             assert m.braking_time_s == pytest.approx(DRIVE.duration_s - c.time_step_s, abs=1e-9)
 
 
+@pytest.mark.slow
 def test_roll_ltr_law_brakes_only_above_its_on_level():
     """on_level 0.3 lies between the drive's uncontrolled peak |LTR| at h = 0.5 (about 0.25) and at
     h = 0.85 (about 0.5): the law never switches on at 0.5 and, at 0.85, brakes for at least its

@@ -35,6 +35,7 @@ def small_spec(**design) -> Spec:
 
 
 @pytest.mark.parametrize("design", [{}, {"speed_dynamics": "constant"}], ids=["braking", "constant"])
+@pytest.mark.slow
 def test_fast_and_reference_paths_give_the_same_gains(design):
     spec = small_spec(**design)
     veh = VehicleParams.from_spec(spec.vehicle)

@@ -83,6 +83,7 @@ def test_gains_hold_and_are_minimal(paper):
     assert r.violated[n:].all()
 
 
+@pytest.mark.slow
 def test_halving_the_step_moves_gains_less_than_half_a_percent():
     a = run(paper_spec(design__bisection={"tolerance": 0.05}))
     b = run(paper_spec(design__bisection={"tolerance": 0.05}, design__time_step_s=0.0005))
@@ -91,6 +92,7 @@ def test_halving_the_step_moves_gains_less_than_half_a_percent():
     assert np.all(np.abs(kb / ka - 1.0) < 0.005)
 
 
+@pytest.mark.slow
 def test_certified_criterion():
     spec = paper_spec(design__criterion="certified")
     sched = run(spec)

@@ -33,6 +33,7 @@ def large(tmp_path_factory):
     return r, d
 
 
+@pytest.mark.slow
 def test_a_large_design_reports_its_progress_on_stderr(large):
     r, _ = large
     assert r.exit_code == 0, r.output
@@ -45,6 +46,7 @@ def test_a_large_design_reports_its_progress_on_stderr(large):
     assert "design: " not in r.stdout  # progress is not a result
 
 
+@pytest.mark.slow
 def test_a_large_grid_table_has_one_row_per_height_and_the_json_every_point(large):
     r, d = large
     js = json.loads((d / "gen" / "large" / "large.json").read_text())

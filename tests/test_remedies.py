@@ -41,6 +41,7 @@ def _emitted(overrides: dict, **kw):
     return _design(_merge(overrides, {"design": {"on_infeasible": "emit"}}), **kw)
 
 
+@pytest.mark.slow
 def test_a_threshold_floor_ranks_the_threshold_first_and_its_gain_is_the_designs():
     """The elk test leaves a floor on the peak that no gain removes (the controller switches off
     mid-reversal below the 4 m/s^2 threshold): a larger bracket does not help, a lower threshold

@@ -1,8 +1,11 @@
 """rolldesign report: the HTML page in a real headless browser (Debian's chromium): it loads, no
-image is broken, and its tables hold the JSON artifact's numbers and the papers' tables."""
+image is broken, the verdict comes first, values over a limit are marked, its tables hold the
+JSON artifact's numbers and, for the bundled paper specs only, the papers' tables; a verify.json of
+the same spec is read back instead of running verify again."""
 
 from __future__ import annotations
 
+import dataclasses
 import html
 import json
 import os
@@ -24,6 +27,9 @@ from .helpers import ROOT, design_for
 
 SPECS = ("mmst_table2", "lmi_bus")
 
+# Every test here builds report pages (a design, the simulations, verify, a browser): 10 .. 35 s each.
+pytestmark = pytest.mark.slow
+
 # Appended to a copy of the page (the report itself has no script): after the load event it
 # records every image's decoded size and every JSON-backed cell as the browser rendered it.
 PROBE = """<script>
@@ -32,8 +38,11 @@ window.addEventListener("load", function () {
     return {alt: i.alt, w: i.naturalWidth, h: i.naturalHeight, ok: i.complete && i.naturalWidth > 0}; });
   var cells = Array.from(document.querySelectorAll("td[data-json]")).map(function (td) {
     return [td.dataset.json, td.dataset.value, td.textContent]; });
+  var over = Array.from(document.querySelectorAll("td.over")).map(function (td) {
+    return [td.textContent, getComputedStyle(td).color]; });
+  var first = document.querySelector("section").id;
   var pre = document.createElement("pre"); pre.id = "probe";
-  pre.textContent = JSON.stringify({images: imgs, cells: cells, title: document.title});
+  pre.textContent = JSON.stringify({images: imgs, cells: cells, over: over, first: first, title: document.title});
   document.body.appendChild(pre);
 });
 </script>
@@ -131,11 +140,42 @@ def test_page_loads_with_no_broken_image(rendered, name):
     probe = rendered[name]["probe"]
     assert probe["title"] == f"rolldesign report: {name}"
     n_maneuvers = len(design_for(name).spec.maneuvers)
-    assert len(probe["images"]) == len(PANELS) * n_maneuvers
+    # the panels of every maneuver, the verdict's two charts, the braking-cost chart, and on the
+    # MMST page four panels of the paper's elk test on its car
+    assert len(probe["images"]) == len(PANELS) * n_maneuvers + 3 + (4 if name == "mmst_table2" else 0)
     broken = [i["alt"] for i in probe["images"] if not i["ok"]]
     assert not broken, broken
-    assert all(i["w"] == 700 and i["h"] in (320, 640) for i in probe["images"])  # 7 x 3.2 in at 100 dpi
+    assert all(i["w"] == 700 and i["h"] > 0 for i in probe["images"])  # 7 in wide at 100 dpi
     assert rendered[name]["shot"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("name", SPECS)
+def test_the_verdict_comes_first_and_values_over_the_limit_are_red(rendered, name):
+    """The first section is the verdict: the design set's margins, the closed loop at the worst
+    case, a row per grid point, the gain schedule and peak |LTR_d| charts. Every number above the
+    LTR limit in a table is marked (rendered red): here the uncontrolled peaks, in the verdict's
+    table and the gain table alike."""
+    probe, dom = rendered[name]["probe"], rendered[name]["dom"]
+    assert probe["first"] == "verdict"
+    d = design_for(name)
+    limit = d.spec.limits.ltr_limit
+    tables = _tables(dom)
+    cap = next(c for c in tables if c.startswith("Per grid point: the design set at the shipped gains"))
+    rows = tables[cap]
+    assert len(rows) == 1 + len(d.gains.entries)
+    head = rows[0]
+    for row, e in zip(rows[1:], d.gains.entries):
+        assert float(row[head.index("design set peak |LTR|")]) == pytest.approx(e.peak_ltr, rel=5e-6)
+        assert float(row[head.index("margin")]) == pytest.approx(limit - e.peak_ltr, rel=1e-5, abs=1e-12)
+    assert "Design set holds at" in dom and "Closed loop at the worst case" in dom
+    assert "verify: not run for this page" in dom  # --no-verify
+    over = [text for text, _ in probe["over"]]
+    uncontrolled = [_fmt(e.peak_ltr_uncontrolled) for e in d.gains.entries if e.peak_ltr_uncontrolled > limit]
+    for text in uncontrolled:
+        assert over.count(text) >= 2, text  # the verdict's table and the gain table
+    assert all(colour == "rgb(164, 14, 38)" for _, colour in probe["over"])  # td.over's colour
+    alts = [i["alt"] for i in probe["images"]]
+    assert alts[0].startswith("Gain schedule against CG height") and alts[1].startswith("Peak |LTR_d| against CG")
 
 
 @pytest.mark.parametrize("name", SPECS)
@@ -185,17 +225,25 @@ def test_mmst_page_shows_table_14_beside_the_gains_and_the_elk_comparison(render
         assert float(row[1]) == PAPER_TABLE14[e["cg_height_m"]]
         assert row[2] == _fmt(e["gain_physical"])
         assert abs(float(row[3].rstrip(" %"))) < 2.0  # within 2 % (docs/reproduction.md)
+    # The spec's maneuvers at the worst case (h = 0.85 m), where the adaptive controller (on the
+    # right model from the start: the initial model is the worst case) brakes as the robust one.
     assert sum(cap.startswith("Summary of") for cap in tables) == 2  # step and elk
+    dom = rendered["mmst_table2"]["dom"]
+    assert "true vehicle h=0.85 m k=36000 c=5000" in dom and "true vehicle at the grid's worst case" in dom
     summary = next(rows for cap, rows in tables.items() if cap.startswith("Summary of 'elk'"))
+    col = {h: i for i, h in enumerate(summary[0])}
     elk = {r[0]: r for r in summary[1:]}
-    head = summary[0]
-    col = {h: i for i, h in enumerate(head)}
     assert float(elk["none"][col["peak |LTR|"]]) > 1.0
+    assert elk["adaptive"][col["model at end (h [m])"]] == elk["robust"][col["model at end (h [m])"]] == "7 (0.85)"
+    # The paper's own elk test on its car (h = 0.5 m, Fig. 4-7), in the reproduction section.
+    summary = tables["The paper's elk test on its car, h = 0.5 m"]
+    elk = {r[0]: r for r in summary[1:]}
+    assert float(elk["none"][col["peak |LTR|"]]) > 1.0
+    assert float(elk["adaptive"][col["peak |LTR|"]]) <= 1.0 and float(elk["robust"][col["peak |LTR|"]]) <= 1.0
     assert float(elk["adaptive"][col["peak brake [N]"]]) < float(elk["robust"][col["peak brake [N]"]])
     assert float(elk["adaptive"][col["speed lost [m/s]"]]) < float(elk["robust"][col["speed lost [m/s]"]])
     study = tables["Right model per true CG height (adaptive, ideal sensors)"]
     assert [r[3] for r in study[1:]] == ["yes"] * 8
-    dom = rendered["mmst_table2"]["dom"]
     assert "Adaptive against robust" in dom and "selected at the end in 2 of 2 runs" in dom
 
 
@@ -248,34 +296,54 @@ def test_report_without_gains_or_sliding_mode_says_so():
     d = design_for("mmst_table2", no_design=True)
     content = report_content(d, duration_s=0.5, monte_carlo_runs=0)
     page = render_html(content)
-    assert "no proportional gains" in page and "no LMI design" in page
-    assert [s.id for s in content.sections] == ["spec", "estimator", "gains", "lmi", "simulations"]
+    assert "no proportional gains" in page and "no LMI design" in page and "no gains to judge" in page
+    assert [s.id for s in content.sections] == ["verdict", "spec", "estimator", "gains", "lmi", "simulations"]
     assert page == render_html(content)
 
 
 def test_report_shows_the_verify_result():
     """The verify section (a reduced case: one grid point, a coarse OCP grid): the table of worst
-    inputs with the exact peaks of the VerifyResult, the verdict, and the worst-input plots."""
+    inputs with the exact peaks of the VerifyResult, marked over the limit, the verdict (first
+    section: verify breaks 1 of 1 points), the worst-input plots, verify's peaks on the chart; and
+    the same summary read back from the verify.json text gives the same section, but for the
+    sentence that says it was reused."""
     import base64
 
-    from rolldesign.analysis.report import render_html, report_content
-    from rolldesign.analysis.verify import run_verify
+    from rolldesign.analysis.report import _verify_section, render_html, report_content
+    from rolldesign.analysis.verify import run_verify, verify_json
+    from rolldesign.analysis.verify_summary import load_verify_json, verify_summary
 
     d = design_for("mmst_table2", overrides={"uncertainty": {"cg_height_m": [0.85]},
                                              "verify": {"intervals": 75, "smoothing_mps2": [1.0, 0.3]}})
     res = run_verify(d)
-    content = report_content(d, duration_s=0.5, monte_carlo_runs=0, verify_result=res)
+    vs = verify_summary(res)
+    content = report_content(d, duration_s=0.5, monte_carlo_runs=0, verify=vs)
     sec = [s for s in content.sections if s.id == "verify"][0]
     table = [b.table for b in sec.blocks if b.kind == "table"][0]
     assert len(table.rows) == len(res.cases)
     for row, case in zip(table.rows, res.cases):
         assert row[2].text == case.controller and float(row[6].text) == pytest.approx(case.peak_ltr, rel=1e-5)
+        assert row[6].over == (case.peak_ltr > d.spec.limits.ltr_limit)
     assert any("NOT a worst case" in b.text for b in sec.blocks)  # the step steer is beaten (docs/verify.md)
     images = [im for b in sec.blocks if b.kind == "figures" for im in b.images]
     assert images and all(im.png.startswith(b"\x89PNG") for im in images)
+    verdict = content.sections[0]
+    assert verdict.id == "verdict"
+    fails = [b.text for b in verdict.blocks if b.kind == "status" and b.status == "fail"]
+    assert any(t.startswith("verify breaks the limit at 1 of 1 grid points") for t in fails), fails
+    head = [b.table for b in verdict.blocks if b.kind == "table"][0]
+    col = head.columns.index("verify proportional")
+    assert float(head.rows[0][col].text) == pytest.approx(res.cases[0].peak_ltr, rel=1e-5) and head.rows[0][col].over
     page = render_html(content)
-    assert "Adversarial verification" in page
+    assert "Adversarial verification" in page and "Read back from the verify.json" not in page
     assert base64.b64encode(images[0].png).decode("ascii")[:200] in page
+    # The path of a reused file: the same text, parsed the same way.
+    plots = dict(vs.plots)
+    again = load_verify_json(verify_json(res), spec_sha256=d.spec_sha256, plots=plots)
+    assert again == vs
+    reused = _verify_section(d, dataclasses.replace(again, reused=True))
+    assert reused.blocks[1:] == sec.blocks[1:]
+    assert reused.blocks[0].text.startswith("Read back from the verify.json of an earlier `rolldesign verify` run")
 
 
 def test_report_without_verify_says_how_to_run_it():
@@ -284,3 +352,30 @@ def test_report_without_verify_says_how_to_run_it():
     d = design_for("mmst_table2", overrides={"uncertainty": {"cg_height_m": [0.85]}})
     page = render_html(report_content(d, duration_s=0.5, monte_carlo_runs=0))
     assert "rolldesign verify specs/mmst_table2.yaml" in page
+
+
+def test_a_users_page_says_nothing_of_the_papers(tmp_path):
+    """A spec made by `rolldesign init` is the MMST paper's Table 2 car under the user's name: its
+    page has no reproduction section, no paper table, test or figure; only the method's equations
+    are cited ("MMST eq. (11), (13)"), and the user's own description (the subtitle) is theirs."""
+    from rolldesign.analysis.report import render_html, report_content
+    from rolldesign.design.compose import design
+    from rolldesign.spec.loader import load_spec
+
+    from .helpers import cli
+
+    path = tmp_path / "my_car.yaml"
+    assert cli("init", path).exit_code == 0
+    text = path.read_text()
+    assert "\nname: my_car\n" in text
+    path.write_text(text.replace("cg_height_m: {from: 0.50, to: 0.85, step: 0.05}", "cg_height_m: [0.5, 0.85]", 1))
+    ls = load_spec(path)
+    content = report_content(design(ls.spec, source_name=ls.source_name), duration_s=0.5, monte_carlo_runs=0)
+    assert "reproduction" not in [s.id for s in content.sections]
+    page = render_html(content)
+    body = re.sub(r'<p class="subtitle">.*?</p>', "", re.sub(r"<img [^>]*>", "", page), flags=re.S)
+    body = html.unescape(body).replace("MMST eq.", "")
+    for word in ("paper", "MMST", "Table 1", "Table 2", "table (14)", "Fig.", "mmst_table2", "lmi_bus",
+                 "Reproduction", "section 4"):
+        assert word not in body, word
+    assert "true vehicle at the grid's worst case, h=0.85 m" in body

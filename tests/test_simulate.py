@@ -7,6 +7,7 @@ import csv
 import dataclasses
 import io
 import math
+import re
 import sys
 
 import numpy as np
@@ -19,6 +20,11 @@ from rolldesign.sim.controllers import ControllerChoice, Sensors, robust_gain
 from rolldesign.model.vehicle import RollParams
 
 from .helpers import ROOT, design_for
+
+def flat(text: str) -> str:
+    """Wrapped lines (continued with a two-space indent) as one."""
+    return text.replace("\n  ", " ")
+
 
 # The elk ends at 3.5 s (docs/maneuvers.md); nothing brakes after it, so 5 s hold every metric.
 ELK_S = 5.0
@@ -70,6 +76,7 @@ def test_estimator_selects_the_true_cg_height_shortly_after_the_start(elk):
     assert np.all(run.selected[k:] == 0) and run.selected[k - 1] != 0
 
 
+@pytest.mark.slow
 def test_estimator_selects_the_right_model_for_every_true_height(mmst):
     """Every grid height, and two off the grid (the nearest grid point is the right model)."""
     truths = [gp.params for gp in mmst.points] + [RollParams(0.62, 36000.0, 5000.0), RollParams(0.79, 36000.0, 5000.0)]
@@ -143,16 +150,17 @@ def test_integration_step_divides_the_sample_time():
     assert sm.integration_step(2e-3, 1e-3) == 1e-3
 
 
+@pytest.mark.slow
 def test_cli_writes_csv_plots_and_prints_the_summary(tmp_path, mmst):
     out = tmp_path / "out"
     r = CliRunner().invoke(app, [
         "simulate", str(ROOT / "specs" / "mmst_table2.yaml"), "--maneuver", "elk", "--duration", "3",
         "-c", "none,adaptive", "--noise-std-ay", "0.1", "--noise-std-roll", "0.2", "--seed", "5",
-        "--monte-carlo", "2", "--out", str(out)])
+        "--monte-carlo", "2", "--cg-height", "0.5", "--out", str(out)])
     assert r.exit_code == 0, r.output
     for want in ("peak |LTR|", "time to right model", "none", "adaptive", "selected at the end in",
-                 "true vehicle h=0.5 m"):
-        assert want in r.output
+                 "true vehicle h=0.5 m", "true k, c from the grid's worst case"):
+        assert want in flat(r.output)
     assert "\x1b[" not in r.output  # no progress bar: stdout is not a terminal
     folder = out / "mmst_table2"
     names = sorted(p.name for p in folder.iterdir())
@@ -197,6 +205,10 @@ def test_cli_writes_csv_plots_and_prints_the_summary(tmp_path, mmst):
     (["-m", "elk", "-c", "lqr"], "--controller 'lqr'"),
     (["-m", "elk", "--cg-height", "3.0"], "statically roll-unstable"),
     (["-m", "elk", "--fraction", "1.5"], "--fraction"),
+    (["-m", "elk", "--speed", "124"], "--speed must be <= 100 m/s (360 km/h), got 124 m/s (446.4 km/h); the speed "
+                                      "is in m/s: for 124 km/h give --speed 34.4"),
+    (["-m", "fishook"], "unknown maneuver 'fishook' (did you mean 'fishhook'?): the spec's maneuvers are elk, step; "
+                        "the library's (docs/maneuvers.md, with their defaults) are step_steer, sine, elk,"),
 ])
 def test_cli_bad_input_exits_2(tmp_path, args, message):
     r = CliRunner().invoke(app, ["simulate", str(ROOT / "specs" / "mmst_table2.yaml"), *args, "--out",
@@ -226,3 +238,95 @@ def test_progress_bar_only_on_a_terminal(monkeypatch):
     monkeypatch.setattr(sys, "stdout", io.StringIO())
     with cli._Progress("work") as cb:
         assert cb is None
+
+
+# --------------------------------------------------------------------------- issue 14, item 7
+def test_summary_fits_100_columns_flags_what_is_over_a_limit(elk, mmst):
+    table = sm.summary_table(elk, mmst.spec)
+    lines = sm.summary_lines(table)
+    assert max(len(line) for line in lines) <= 100
+    assert lines[0].split() == ["none", "robust", "adaptive"]
+    rows = {line[:23].strip(): line[23:].split() for line in lines[2:] if not line.startswith("!")}
+    # h = 0.5: the car without control rolls over (1.2673); the robust gain brakes 6.48 kN, above
+    # mu m g / 2 = 6.38 kN; the adaptive one neither.
+    assert rows["peak |LTR|"] == ["1.2673!", "0.5110", "0.9870"]
+    assert rows["peak brake force [kN]"] == ["0.00", "6.48!", "2.32"]
+    assert rows["brake impulse [kN s]"] == ["0.00", "11.31", "4.45"]
+    assert lines[-2:] == ["! peak |LTR| above limits.ltr_limit = 1",
+                          "! peak brake force above what the tyres give, F_max = mu m g / 2 = 6.38 kN (mu = 1)"]
+    # The digits of a column align whether or not a value is flagged (both rows have 4 decimals).
+    ltr = next(line for line in lines if line.startswith("peak |LTR|"))
+    rms = next(line for line in lines if line.startswith("RMS LTR"))
+    assert [m.start() for m in re.finditer(r"\.", ltr)] == [m.start() for m in re.finditer(r"\.", rms)]
+    # A style (red on a terminal) wraps each flagged cell after padding, nothing else.
+    styled = sm.summary_lines(table, flag_style=lambda t: f"<{t}>")
+    assert sum(line.count("<") for line in styled) == 2
+    assert [re.sub(r"[<>]", "", line).rstrip() for line in styled] == lines
+
+
+def test_summary_splits_its_columns_when_they_do_not_fit():
+    t = sm.SummaryTable(header=("", *(f"controller_{i} " for i in range(9))),
+                        rows=(("peak |LTR|", *(f"0.{i}000 " for i in range(9))),),
+                        flagged=((False,) * 10,), notes=())
+    lines = sm.summary_lines(t, width=60)
+    assert max(len(line) for line in lines) <= 60
+    heads = [line for line in lines if "controller_" in line]
+    assert len(heads) == 3 and all(len(line.split()) == 3 for line in heads)  # 3 + 3 + 3 columns
+
+
+def test_plots_draw_none_beneath_and_keep_legends_off_the_axes(elk):
+    from matplotlib.figure import Figure
+
+    from rolldesign.analysis import plots
+
+    sim = dataclasses.replace(elk, runs=(elk.run("adaptive"), elk.run("robust"), elk.run("none")))
+    fig = Figure(figsize=(7.0, 3.2), dpi=100, layout="constrained")
+    ax = fig.subplots()
+    plots._overlay(ax, sim, lambda r: r.result.ltr, "LTR_d")
+    plots._legend(ax, sim)
+    z = {line.get_label(): line.get_zorder() for line in ax.get_lines()}
+    assert z["none"] < z["adaptive"] < z["robust"]  # none first, beneath the others
+    width = {line.get_label(): line.get_linewidth() for line in ax.get_lines()}
+    assert width["none"] > width["adaptive"] > width["robust"]
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    legend = ax.get_legend()
+    box, axes_box = legend.get_window_extent(canvas.get_renderer()), ax.get_window_extent(canvas.get_renderer())
+    assert box.x0 >= axes_box.x1  # beside the axes, over no curve
+    assert [t.get_text() for t in legend.get_texts()] == ["adaptive", "robust", "none"]  # the order given
+
+
+def test_library_maneuvers_by_name_and_the_worst_case_truth(mmst):
+    spec = mmst.spec
+    assert sm.worst_case_truth(spec) == RollParams(0.85, 36000.0, 5000.0)
+    case = sm.make_case(spec, "fishhook", duration_s=1.0)
+    assert case.library and case.profile == sm.library_maneuver("fishhook") and case.profile.rate_degps == 720.0
+    own = sm.make_case(spec, "elk", duration_s=1.0)
+    assert not own.library and own.profile is spec.maneuvers["elk"]  # the spec's name wins
+    assert set(sm.LIBRARY_MANEUVERS) == {"step_steer", "sine", "elk", "double_lane_change", "fishhook",
+                                         "sine_with_dwell", "j_turn"}
+    run = sm.run_one(mmst, dataclasses.replace(case, truth=H05), ControllerChoice("none"), Sensors())
+    assert run.steering_wheel_deg.max() == pytest.approx(90.0)  # ramps to 90 deg at 720 deg/s by 0.625 s
+
+
+def test_cli_defaults_to_the_worst_case_and_names_it(tmp_path):
+    from .helpers import spec_text
+
+    spec = tmp_path / "car.yaml"  # two heights and a 2 s design set: a quick design
+    spec.write_text(spec_text("mmst_table2", overrides={"uncertainty": {"cg_height_m": [0.5, 0.85]},
+                                                        "design": {"duration_s": 2.0}}))
+    r = CliRunner().invoke(app, ["simulate", str(spec), "-m", "j_turn", "--duration", "1", "-c", "none",
+                                 "--speed", "36", "--out", str(tmp_path / "out")])
+    assert r.exit_code == 0, r.output
+    out = flat(r.stdout)
+    assert "'j_turn' (the library's, with its defaults: docs/maneuvers.md)" in out
+    assert "36 m/s (129.6 km/h)" in out and "true vehicle h=0.85 m k=36000 c=5000; right model 1" in out
+    assert ("the true vehicle is the grid's worst case h=0.85 m k=36000 c=5000 (highest CG, softest and least "
+            "damped suspension: the robust gain's design point)") in out
+    assert "peak brake force [kN]" in out and "peak brake [N]" not in out
+    assert max(len(line) for line in r.stdout.splitlines() if not line.startswith("wrote ")) <= 100
+    assert (f"warning: {spec}: --speed 36 m/s (129.6 km/h) is above limits.max_speed_mps = 34.4 m/s (123.8 km/h)"
+            in flat(r.stderr))
+    assert (tmp_path / "out" / "mmst_table2" / "simulate_j_turn.csv").exists()

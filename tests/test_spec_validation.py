@@ -149,8 +149,8 @@ CASES = [
     # pydantic also says "at least 1 item after validation, not 0" here: only the item error is real.
     ("bad item, no length echo", "  speeds_mps: [34.4]", "  speeds_mps: [-1]",
      ["error: specs/x.yaml:33: design.speeds_mps[0]: must be > 0, got -1"]),
-    ("name too long", "name: testcar", "name: " + "a" * 49,
-     ["error: specs/x.yaml:2: name: must have at most 48 characters, got 49"]),
+    ("name too long", "name: testcar", "name: " + "a" * 37,
+     ["error: specs/x.yaml:2: name: must have at most 36 characters, got 37"]),
     ("name not a string", "name: testcar", "name: 12",
      ["error: specs/x.yaml:2: name: must be a string, got 12 (an integer)"]),
     # ---- names (checks.py)
@@ -225,9 +225,11 @@ CASES = [
      ["error: specs/x.yaml:32: design.maneuvers[1]: unknown maneuver 'stpe' (did you mean 'step'?); "
       "defined maneuvers: 'step', 'elk'"]),
     ("speed above limit", "  speeds_mps: [34.4]", "  speeds_mps: [30,\n    40]",
-     ["error: specs/x.yaml:34: design.speeds_mps[1]: must be <= limits.max_speed_mps = 34.4, got 40"]),
+     ["error: specs/x.yaml:34: design.speeds_mps[1]: must be <= limits.max_speed_mps = 34.4 m/s (123.8 km/h), "
+      "got 40 m/s (144 km/h)"]),
     ("sliding-mode speed above limit", "design:", "sliding_mode:\n  speeds_mps: [50]\ndesign:",
-     ["error: specs/x.yaml:32: sliding_mode.speeds_mps[0]: must be <= limits.max_speed_mps = 34.4, got 50"]),
+     ["error: specs/x.yaml:32: sliding_mode.speeds_mps[0]: must be <= limits.max_speed_mps = 34.4 m/s (123.8 km/h), "
+      "got 50 m/s (180 km/h)"]),
 ]
 
 
@@ -237,23 +239,22 @@ def test_invalid_spec_message(old, new, expected):
 
 
 def test_roll_unstable_points_are_named():
-    # m g h = 1300 * 9.81 * h exceeds 9000 for h >= 0.75: three of the eight heights.
+    # m g h = 1300 * 9.81 * h exceeds 9000 for h >= 0.75: three of the eight heights, one message
+    # (issue 14: the same cause is not repeated per grid point).
     got = errors(edit("[36000]", "[9000]"))
     assert got == [
-        f"error: specs/x.yaml:15: uncertainty.roll_stiffness_nm_per_rad[0]: at grid point h={h} k=9000 (every c): "
-        f"k=9000 <= m g h = 1300*9.81*{h} = {mgh} N m/rad: the model is statically roll-unstable at this point; "
-        "raise the roll stiffness or lower the CG height"
-        for h, mgh in (("0.75", "9564.75"), ("0.8", "10202.4"), ("0.85", "10840"))
+        "error: specs/x.yaml:15: uncertainty.roll_stiffness_nm_per_rad[0]: at grid point h=0.75 k=9000 (every c) "
+        "and at h=0.8, 0.85: k=9000 <= m g h = 1300*9.81*h = 9564.75 .. 10840 N m/rad: the model is statically "
+        "roll-unstable at these 3 CG heights; raise the roll stiffness or lower the CG height"
     ]
 
 
 def test_many_unstable_points_are_summarised():
     got = errors(edit("[36000]", "[100, 200, 300]"))  # 8 heights x 3 stiffnesses, all unstable
-    # The first 10 pairs are named, then a count (sorted by line: uncertainty, line 13, first).
-    assert len(got) == 11
-    assert got[0] == ("error: specs/x.yaml:13: uncertainty: ... and 14 more statically roll-unstable "
-                      "(h, k) pairs (k <= m g h)")
-    assert all("statically roll-unstable at this point" in g for g in got[1:])
+    # One message per roll stiffness (every height of the grid), with the unit that would fit.
+    assert len(got) == 3
+    assert all("statically roll-unstable at these 8 CG heights" in g for g in got)
+    assert got[0].endswith("if k is in kN m/rad, write 100000")
 
 
 def test_huge_range_rejected_fast_without_expanding():

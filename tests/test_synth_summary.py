@@ -201,6 +201,7 @@ def verified(tmp_path_factory):
     return r, json.loads((tmp / "build" / "mmst_table2" / "verify.json").read_text()), spec
 
 
+@pytest.mark.slow
 def test_verify_off_a_terminal_prints_a_heartbeat_per_case_on_stderr(verified):
     r, doc, _ = verified
     assert r.exit_code == 1, r.output  # the step steer is not the worst case

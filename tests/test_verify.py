@@ -40,6 +40,7 @@ def _limits(result):
             math.radians(result.max_steering_wheel_rate_degps) / ratio)
 
 
+@pytest.mark.slow
 def test_at_least_as_bad_as_the_design_set(h085):
     res = h085
     assert [c.controller for c in res.cases] == ["proportional", "none"]
@@ -61,6 +62,7 @@ def test_at_least_as_bad_as_the_design_set(h085):
     assert "BREAKS" in summary_table(res)
 
 
+@pytest.mark.slow
 def test_worst_input_is_within_the_limits_and_its_peak_is_exact(h085):
     res = h085
     dmax, rmax = _limits(res)
@@ -80,6 +82,7 @@ def test_worst_input_is_within_the_limits_and_its_peak_is_exact(h085):
 
 
 @pytest.mark.parametrize("case", ["uncontrolled", "always_active"])
+@pytest.mark.slow
 def test_linear_loops_approach_the_l1_bound(case):
     """With no threshold the loop is linear at constant speed: no input with |delta| <= delta_max
     exceeds delta_max x L1 (gains.certified_peak_ltr), and with a loose rate limit the bang-bang
@@ -111,6 +114,7 @@ def test_linear_loops_approach_the_l1_bound(case):
     assert c.design_peak_ltr < 0.9 * c.peak_ltr
 
 
+@pytest.mark.slow
 def test_speeds_are_checked():
     d = design_for("mmst_table2", overrides={"uncertainty": {"cg_height_m": [0.5]}, "verify": {"speeds_mps": [40.0]}})
     with pytest.raises(SpecError, match=r"verify.speeds_mps\[0\]: must be <= limits.max_speed_mps"):
@@ -119,6 +123,7 @@ def test_speeds_are_checked():
         run_verify(design_for("mmst_table2", no_design=True))
 
 
+@pytest.mark.slow
 def test_files_and_json(h085):
     files = verify_files(h085)
     assert sorted(files) == ["mmst_table2/verify.json", "mmst_table2/verify_p0_v34.4.png"]
@@ -140,6 +145,7 @@ def _write(tmp_path, overrides=None, no_design=False):
     return p
 
 
+@pytest.mark.slow
 def test_cli_exit_1_when_a_controlled_case_breaks(tmp_path):
     spec = _write(tmp_path, H085)
     r = runner.invoke(app, ["verify", str(spec), "--out", str(tmp_path / "out")])
@@ -150,6 +156,7 @@ def test_cli_exit_1_when_a_controlled_case_breaks(tmp_path):
     assert (tmp_path / "out" / "mmst_table2" / "verify_p0_v34.4.png").is_file()
 
 
+@pytest.mark.slow
 def test_cli_exit_0_when_nothing_breaks(tmp_path):
     # Half the steering limit: delta_max x L1 of the uncontrolled h = 0.5 car is 0.77 < 1, so the
     # gain is 0 and no input within the limits can break the limit.
@@ -162,6 +169,7 @@ def test_cli_exit_0_when_nothing_breaks(tmp_path):
     assert all(0.7 < c["peak_ltr"] < c["always_active_l1_bound"] * (1 + 1e-6) for c in doc["cases"])
 
 
+@pytest.mark.slow
 def test_cli_exit_2_and_3(tmp_path):
     r = runner.invoke(app, ["verify", str(_write(tmp_path, no_design=True)), "--out", str(tmp_path / "o")])
     assert r.exit_code == 2 and "no `design` section" in r.output
@@ -289,6 +297,7 @@ def test_sliding_ocp_tables_follow_surface_at(rule):
         assert g[0] == pytest.approx(ref.switching_gain, rel=1e-12)
 
 
+@pytest.mark.slow
 def test_sliding_is_a_default_only_with_the_sliding_design(tmp_path):
     d = design_for("lmi_bus", overrides={"verify": {"speeds_mps": [40.0], "horizon_s": 2.0, "intervals": 100,
                                                     "starts": ["l1"]}})

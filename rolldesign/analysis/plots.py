@@ -47,14 +47,34 @@ def _figure(rows: int = 1):
     return fig, axes
 
 
+def _draw_order(sim) -> list[tuple[int, object]]:
+    """``(index in sim.runs, run)`` in drawing order: ``none`` (the uncontrolled reference) first,
+    so it lies beneath the controllers it is compared with, then the others in their order."""
+    runs = list(enumerate(sim.runs))
+    return [p for p in runs if p[1].label == "none"] + [p for p in runs if p[1].label != "none"]
+
+
 def _overlay(ax, sim, signal, ylabel: str) -> None:
-    n = len(sim.runs)
-    for i, run in enumerate(sim.runs):
-        # Earlier runs drawn wider, so that identical curves (e.g. every controller's CG
-        # estimate, or controllers that never brake) stay visible under the later ones.
-        width = 1.0 + 1.8 * (n - 1 - i) / max(n - 1, 1)
-        ax.plot(run.result.t, signal(run), color=_colour(run.label, i), linewidth=width, label=run.label)
+    order = _draw_order(sim)
+    n = len(order)
+    for z, (i, run) in enumerate(order):
+        # Drawn first and widest: `none` beneath everything, then each controller over the
+        # previous ones, narrower, so that identical curves (every controller's CG estimate,
+        # controllers that never brake) stay visible under the later ones.
+        width = 1.0 + 1.8 * (n - 1 - z) / max(n - 1, 1)
+        ax.plot(run.result.t, signal(run), color=_colour(run.label, i), linewidth=width, label=run.label,
+                zorder=2 + z)
     ax.set_ylabel(ylabel)
+
+
+def _legend(ax, sim) -> None:
+    """The legend beside the plot, right of the axes, never over a curve (constrained layout makes
+    the room); the controllers in the order they were given, then the reference lines."""
+    handles, labels = ax.get_legend_handles_labels()
+    rank = {run.label: i for i, run in enumerate(sim.runs)}
+    order = sorted(range(len(labels)), key=lambda j: (rank.get(labels[j], len(rank)), j))
+    ax.legend([handles[j] for j in order], [labels[j] for j in order], loc="upper left", bbox_to_anchor=(1.01, 1.0),
+              borderaxespad=0.0, fontsize=8, frameon=False)
 
 
 def simulation_plots(sim, *, ltr_limit: float, prefix: str, title: str, progress=None) -> dict[str, bytes]:
@@ -101,33 +121,33 @@ def simulation_plots(sim, *, ltr_limit: float, prefix: str, title: str, progress
         for s in (1.0, -1.0):
             ax.axhline(s * ltr_limit, color="black", linestyle="--", linewidth=0.8)
         ax.set_title(f"{title}: load transfer ratio (eq. (6)), limit dashed")
-        ax.legend(loc="best", fontsize=8)
+        _legend(ax, sim)
         put(f"{prefix}_ltr.png", fig)
 
         fig, (a1, a2) = _figure(2)
         _overlay(a1, sim, lambda r: r.result.x[:, 3] * _DEG, "roll angle [deg]")
         _overlay(a2, sim, lambda r: r.result.x[:, 2] * _DEG, "roll rate [deg/s]")
         a1.set_title(f"{title}: roll")
-        a1.legend(loc="best", fontsize=8)
+        _legend(a1, sim)
         put(f"{prefix}_roll.png", fig)
 
         for panel, col, what in (("yaw_rate", 1, "yaw rate [deg/s]"), ("sideslip", 0, "sideslip [deg]")):
             fig, (ax,) = _figure()
             _overlay(ax, sim, lambda r, c=col: r.result.x[:, c] * _DEG, what)
             ax.set_title(f"{title}: {what.split(' [')[0]}")
-            ax.legend(loc="best", fontsize=8)
+            _legend(ax, sim)
             put(f"{prefix}_{panel}.png", fig)
 
         fig, (ax,) = _figure()
         _overlay(ax, sim, lambda r: r.result.v, "speed [m/s]")
         ax.set_title(f"{title}: speed")
-        ax.legend(loc="best", fontsize=8)
+        _legend(ax, sim)
         put(f"{prefix}_speed.png", fig)
 
         fig, (ax,) = _figure()
         _overlay(ax, sim, lambda r: r.result.u / 1000.0, "brake force u [kN]")
         ax.set_title(f"{title}: differential brake force (> 0 brakes the right wheels)")
-        ax.legend(loc="best", fontsize=8)
+        _legend(ax, sim)
         put(f"{prefix}_brake.png", fig)
 
         fig, (ax,) = _figure()
@@ -138,7 +158,7 @@ def simulation_plots(sim, *, ltr_limit: float, prefix: str, title: str, progress
         pad = max(0.05 * (hi - lo), 0.02)
         ax.set_ylim(min(lo, sim.case.truth.h) - pad, max(hi, sim.case.truth.h) + pad)
         ax.set_title(f"{title}: CG height estimate (estimator bank, (9)-(10))")
-        ax.legend(loc="best", fontsize=8)
+        _legend(ax, sim)
         put(f"{prefix}_cg_estimate.png", fig)
     return out
 

@@ -1,25 +1,34 @@
 """The design report (a last stage beside the emitters): one self-contained HTML page per spec,
 from the Design, its JSON artifact and closed-loop simulations; images embedded as base64 PNGs.
 
-``report_content`` computes everything (values, no I/O): the spec summary, the estimator bank,
-the gain table with its binding scenarios, the LMI margins of the sliding-mode design, the paper
-reproductions where the spec is one of the bundled paper specs (by name: ``mmst_table2`` puts the
-MMST paper's table (14) beside the gains, ``lmi_bus`` the LMI paper's Table 1 beside
+``report_content`` computes everything (values, no I/O). The page opens with the verdict: does
+the design set hold at every grid point (the margins of ``summary.synth_summary``), what the
+adversarial search of `verify` found (``verify_summary.VerifySummary``, run for the page or read
+back from an earlier run's verify.json), how the closed loop does at the worst-case grid point,
+with a table per grid point and the charts of the gain schedule and of peak |LTR_d| against CG
+height (``report_plots``). Then the spec, the estimator bank, the gain table with its binding
+scenarios, the LMI margins of the sliding-mode design, the paper reproductions (only for the
+bundled paper specs, ``paper_of``: ``mmst_table2`` puts the MMST paper's table (14) beside the
+gains and reruns its elk test on its car, ``lmi_bus`` the LMI paper's Table 1 beside
 ``slidingmode.paper_step_test``), the simulations of every maneuver of the spec for every
-controller, the braking cost on the standard maneuvers at the grid's lowest and highest CG height
-(``rolldesign.analysis.compare``), and an estimator study (the right model for every true CG height of the grid, and a
-seeded noise Monte Carlo). ``render_html`` gives it its shape (jinja2 template under
-``rolldesign/report_templates/``).
+controller at the worst-case grid point (``spec.grid.worst_case_index``), the braking cost on the
+standard maneuvers at the grid's lowest and highest CG height (``rolldesign.analysis.compare``,
+with a chart), an estimator study (the right model for every true CG height of the grid, and a
+seeded noise Monte Carlo), and the verify result. ``render_html`` gives it its shape (jinja2
+template under ``rolldesign/analysis/report_templates/``).
 
 Every number of a table that is in the JSON artifact is taken from the JSON (the emitted text
 parsed back, so the page shows exactly what firmware gets) and its cell carries the JSON path and
 the exact value (``data-json``, ``data-value``), so a test can check the page against the JSON.
+A peak |LTR_d| above ``limits.ltr_limit`` (and a brake force above the tyres' capacity) is marked
+(``Cell.over``, drawn red).
 The page holds no date, host or absolute path: the same spec and tool version give the same bytes.
 """
 
 from __future__ import annotations
 
 import base64
+import dataclasses
 import functools
 import json
 import math
@@ -35,8 +44,21 @@ from rolldesign.sim.controllers import ControllerChoice, Sensors, grid_heights
 # sign, docs/reproduction.md). shared/seeds/paper-mmst-adaptive-rollover.txt, section 4.
 PAPER_TABLE14 = {0.50: 220.0, 0.55: 350.0, 0.60: 480.0, 0.65: 620.0, 0.70: 780.0, 0.75: 930.0, 0.80: 1100.0,
                  0.85: 1280.0}
-# The bundled specs that reproduce a paper (by spec name).
+# The bundled specs that reproduce a paper: their names, and the papers' vehicles (MMST paper
+# Table 2; the LMI paper's car, specs/lmi_bus.yaml). A spec is the paper's case (``paper_of``) only
+# with both: `rolldesign init` writes the Table 2 car under the user's own name, and a user's spec
+# that kept a bundled name but describes another vehicle is not the paper's case either.
 MMST_SPEC, LMI_SPEC = "mmst_table2", "lmi_bus"
+PAPER_VEHICLES = {
+    MMST_SPEC: {"mass_kg": 1300.0, "roll_inertia_kgm2": 400.0, "yaw_inertia_kgm2": 1200.0, "cg_to_front_axle_m": 1.2,
+                "cg_to_rear_axle_m": 1.3, "track_width_m": 1.5, "cornering_stiffness_front_n_per_rad": 60000.0,
+                "cornering_stiffness_rear_n_per_rad": 90000.0, "steering_ratio": 18.0},
+    LMI_SPEC: {"mass_kg": 1320.0, "roll_inertia_kgm2": 358.2, "yaw_inertia_kgm2": 1268.0, "cg_to_front_axle_m": 1.08,
+               "cg_to_rear_axle_m": 1.26, "track_width_m": 1.5, "cornering_stiffness_front_n_per_rad": 90320.0,
+               "cornering_stiffness_rear_n_per_rad": 180600.0, "steering_ratio": 14.4},
+}
+# The MMST paper's elk test (section 4, Fig. 4-7) drives its car, h = 0.5 m.
+PAPER_ELK_CG_HEIGHT_M = 0.5
 
 # Noise of the report's Monte Carlo (typical automotive MEMS sensors sampled at 1 kHz; state the
 # values on the page). Kept as defaults of ``report_content``, overridable from the CLI.
@@ -51,12 +73,14 @@ Progress = Callable[[int, int], None]
 @dataclass(frozen=True)
 class Cell:
     """One table cell. ``json_path`` (dotted, list indices as numbers) and ``value`` (the JSON
-    number's exact text) are set where the number comes from the JSON artifact."""
+    number's exact text) are set where the number comes from the JSON artifact; ``over``: the
+    value exceeds a limit (``limits.ltr_limit``, or the tyres' brake capacity), drawn red."""
 
     text: str
     json_path: str = ""
     value: str = ""
     numeric: bool = False
+    over: bool = False
 
 
 @dataclass(frozen=True)
@@ -78,13 +102,15 @@ class Image:
 
 @dataclass(frozen=True)
 class Block:
-    """One element of a section, in order: ``kind`` is "p", "h3", "table", "figures" or "list"."""
+    """One element of a section, in order: ``kind`` is "p", "h3", "table", "figures", "list" or
+    "status" (a verdict line: ``status`` "ok", "warn", "fail" or "note")."""
 
     kind: str
     text: str = ""
     table: Table | None = None
     images: tuple[Image, ...] = ()
     items: tuple[str, ...] = ()
+    status: str = ""
 
 
 @dataclass(frozen=True)
@@ -132,22 +158,50 @@ class _Json:
     def __init__(self, artifact: dict):
         self.a = artifact
 
-    def cell(self, path: str, *, none_text: str = "-") -> Cell:
+    def cell(self, path: str, *, none_text: str = "-", limit: float | None = None, none_over: bool = False) -> Cell:
+        """The JSON value at ``path``; ``over`` if it is a number above ``limit`` (or null with
+        ``none_over``: an unstable loop's bound)."""
         v = _get(self.a, path)
         if v is None:
-            return Cell(none_text, json_path=path, value="null")
+            return Cell(none_text, json_path=path, value="null", over=none_over)
         if isinstance(v, bool):
             return Cell(_fmt(v), json_path=path, value="true" if v else "false")
         if isinstance(v, (int, float)):
-            return Cell(_fmt(v), json_path=path, value=repr(v), numeric=True)
+            return Cell(_fmt(v), json_path=path, value=repr(v), numeric=True,
+                        over=limit is not None and v > limit)
         return Cell(str(v), json_path=path, value=str(v))
 
     def get(self, path: str):
         return _get(self.a, path)
 
 
-def _c(x, numeric: bool | None = None) -> Cell:
-    return Cell(_fmt(x), numeric=isinstance(x, (int, float)) and not isinstance(x, bool) if numeric is None else numeric)
+def _c(x, numeric: bool | None = None, *, over: bool = False) -> Cell:
+    return Cell(_fmt(x), numeric=isinstance(x, (int, float)) and not isinstance(x, bool) if numeric is None else numeric,
+                over=over)
+
+
+def _pk(x: float, limit: float) -> str:
+    """A peak |LTR_d| in words: 4 decimals, 6 where 4 would round it onto the limit (1.0000 above
+    1 reads as a contradiction), "inf (diverged)" for a diverged loop."""
+    if not math.isfinite(x):
+        return "inf (diverged)"
+    return f"{x:.6f}" if x != limit and abs(x - limit) < 5e-5 else f"{x:.4f}"
+
+
+def _status(status: str, text: str) -> Block:
+    return Block("status", text=text, status=status)
+
+
+def paper_of(spec) -> str | None:
+    """``MMST_SPEC`` or ``LMI_SPEC`` if ``spec`` is that bundled paper spec (its name and the
+    paper's vehicle, ``PAPER_VEHICLES``), else None: the page of any other spec says nothing of
+    the papers' tables and tests (it cites the papers' equations, which are the method)."""
+    ref = PAPER_VEHICLES.get(spec.name)
+    if ref is None:
+        return None
+    veh = spec.vehicle.model_dump()
+    same = all(math.isclose(float(veh[k]), v, rel_tol=1e-12, abs_tol=0.0) for k, v in ref.items())
+    return spec.name if same else None
 
 
 def _t(caption: str, columns: Sequence[str], rows) -> Block:
@@ -235,7 +289,9 @@ def _paper_k(h: float) -> float | None:
 def _gains_section(d, j: _Json) -> Section:
     if d.gains is None:
         return Section("gains", "Gain table", (_p("The spec has no `design` section: no proportional gains."),))
-    paper = d.spec.name == MMST_SPEC
+    paper = paper_of(d.spec) == MMST_SPEC
+    limit = float(d.spec.limits.ltr_limit)
+    certified = d.gains.criterion == "certified"
     cols = ["index", "h [m]", "k [N m/rad]", "c [N m s/rad]", "gain (artifact sign)", "feasible",
             "peak |LTR| simulated", "peak |LTR| certified", "peak |LTR| uncontrolled", "binding maneuver",
             "fraction", "speed [m/s]", "t peak [s]", "bisection steps"]
@@ -245,9 +301,12 @@ def _gains_section(d, j: _Json) -> Section:
     for i in range(len(j.get("gains.entries"))):
         b = f"gains.entries.{i}"
         row = [j.cell(f"{b}.index"), j.cell(f"{b}.cg_height_m"), j.cell(f"{b}.roll_stiffness_nm_per_rad"),
-               j.cell(f"{b}.roll_damping_nms_per_rad"), j.cell(f"{b}.gain"), j.cell(f"{b}.feasible"),
-               j.cell(f"{b}.peak_ltr_simulation"), j.cell(f"{b}.peak_ltr_certified", none_text="unstable"),
-               j.cell(f"{b}.peak_ltr_uncontrolled"), j.cell(f"{b}.binding_scenario.maneuver"),
+               j.cell(f"{b}.roll_damping_nms_per_rad"), j.cell(f"{b}.gain"),
+               dataclasses.replace(j.cell(f"{b}.feasible"), over=not j.get(f"{b}.feasible")),
+               j.cell(f"{b}.peak_ltr_simulation", limit=limit),
+               j.cell(f"{b}.peak_ltr_certified", none_text="unstable", limit=limit if certified else None,
+                      none_over=certified),
+               j.cell(f"{b}.peak_ltr_uncontrolled", limit=limit), j.cell(f"{b}.binding_scenario.maneuver"),
                j.cell(f"{b}.binding_scenario.steering_fraction"), j.cell(f"{b}.binding_scenario.speed_mps"),
                j.cell(f"{b}.binding_scenario.t_peak_s"), j.cell(f"{b}.bisection_steps")]
         if paper:
@@ -311,8 +370,11 @@ def _lmi_section(d, j: _Json) -> Section:
     return Section("lmi", "LMI margins (sliding mode)", tuple(blocks))
 
 
-def _reproduction_section(d, j: _Json, step_test) -> Section | None:
-    if d.spec.name == MMST_SPEC and d.gains is not None:
+def _reproduction_section(d, j: _Json, step_test, elk_blocks: Sequence[Block] = ()) -> Section | None:
+    """The paper's tables beside ours, for a bundled paper spec only (``paper_of``); ``elk_blocks``:
+    the MMST paper's elk test on its car (``_paper_elk_blocks``)."""
+    paper = paper_of(d.spec)
+    if paper == MMST_SPEC and d.gains is not None:
         rows = []
         for i in range(len(j.get("gains.entries"))):
             b = f"gains.entries.{i}"
@@ -328,8 +390,9 @@ def _reproduction_section(d, j: _Json, step_test) -> Section | None:
                "(docs/reproduction.md, section 'Gain table (14)')."),
             _t("Table (14) and rolldesign", ("h [m]", "table (14) |K|", "rolldesign K", "difference",
                                              "peak |LTR| at K"), rows),
+            *elk_blocks,
         ))
-    if d.spec.name == LMI_SPEC and step_test is not None:
+    if paper == LMI_SPEC and step_test is not None:
         from rolldesign.design.slidingmode import TABLE1_NO_CONTROL, TABLE1_ROWS, TABLE1_SLIDING
 
         rows = []
@@ -351,12 +414,24 @@ def _reproduction_section(d, j: _Json, step_test) -> Section | None:
     return None
 
 
-def _metrics_table(sim) -> Block:
+def _metrics_table(d, sim, caption: str | None = None) -> Block:
+    """The summary table of ``sim``; a peak |LTR_d| above the limit and a peak brake force above
+    the tyres' capacity marked."""
     from rolldesign.analysis.simulate import SUMMARY_COLUMNS, summary_rows
+    from rolldesign.design.gains import brake_capacity_n
 
-    rows = [[Cell(x, numeric=i > 0) for i, x in enumerate(r)] for r in summary_rows(sim)]
-    return _t(f"Summary of '{sim.case.maneuver}' (RMS over the whole run; time to the right model from the "
-              "maneuver start)", SUMMARY_COLUMNS, rows)
+    limit, cap = float(d.spec.limits.ltr_limit), brake_capacity_n(d.spec)
+    col = {name: i for i, name in enumerate(SUMMARY_COLUMNS)}
+    rows = []
+    for run, texts in zip(sim.runs, summary_rows(sim)):
+        m = run.metrics
+        flags = {col.get("peak |LTR|"): m.peak_abs_ltr > limit,
+                 col.get("peak brake [N]"): m.peak_brake_force_n > cap}
+        rows.append([Cell(x, numeric=i > 0, over=bool(flags.get(i))) for i, x in enumerate(texts)])
+    if caption is None:
+        caption = (f"Summary of '{sim.case.maneuver}' (RMS over the whole run; time to the right model from the "
+                   "maneuver start)")
+    return _t(caption, SUMMARY_COLUMNS, rows)
 
 
 def _comparison(sim, limit: float) -> str | None:
@@ -378,26 +453,34 @@ def _comparison(sim, limit: float) -> str | None:
             f"(limit {_fmt(limit)}).")
 
 
-def _simulation_blocks(d, sim, pngs: dict[str, bytes]) -> list[Block]:
+_CAPTIONS = {"steering": "steering input", "ltr": "LTR_d", "roll": "roll angle and rate", "yaw_rate": "yaw rate",
+             "sideslip": "sideslip", "speed": "speed", "brake": "brake force", "cg_estimate": "CG estimate"}
+
+
+def _peaks_text(d, sim) -> str:
+    peaks = ", ".join(f"{r.label} {_pk(r.metrics.peak_abs_ltr, d.spec.limits.ltr_limit)}" for r in sim.runs)
+    over = [r.label for r in sim.runs if r.metrics.peak_abs_ltr > d.spec.limits.ltr_limit]
+    limit = _fmt(d.spec.limits.ltr_limit)
+    return f"Peak |LTR_d|: {peaks}. " + (
+        f"Controllers above the limit {limit}: {', '.join(repr(o) for o in over)}." if over
+        else f"Every controller within the limit {limit}.")
+
+
+def _simulation_blocks(d, sim, pngs: dict[str, bytes], *, panels: Sequence[str] | None = None,
+                       heading: str | None = None, caption: str | None = None) -> list[Block]:
     from rolldesign.analysis.plots import PANELS
     from rolldesign.analysis.simulate import describe_case
 
-    blocks = [Block("h3", text=f"{sim.case.maneuver}"), _p(describe_case(sim, d.spec))]
-    peaks = ", ".join(f"{r.label} {r.metrics.peak_abs_ltr:.4f}" for r in sim.runs)
-    over = [r.label for r in sim.runs if r.metrics.peak_abs_ltr > d.spec.limits.ltr_limit]
-    limit = _fmt(d.spec.limits.ltr_limit)
-    blocks.append(_p(f"Peak |LTR_d|: {peaks}. " + (
-        f"Controllers above the limit {limit}: {', '.join(repr(o) for o in over)}." if over
-        else f"Every controller within the limit {limit}.")))
+    blocks = [Block("h3", text=heading or f"{sim.case.maneuver}"), _p(describe_case(sim, d.spec)),
+              _p(_peaks_text(d, sim))]
     cmp = _comparison(sim, d.spec.limits.ltr_limit)
     if cmp:
         blocks.append(_p(cmp))
-    blocks.append(_metrics_table(sim))
+    blocks.append(_metrics_table(d, sim, caption))
     prefix = f"simulate_{sim.case.maneuver}"
-    captions = {"steering": "steering input", "ltr": "LTR_d", "roll": "roll angle and rate", "yaw_rate": "yaw rate",
-                "sideslip": "sideslip", "speed": "speed", "brake": "brake force", "cg_estimate": "CG estimate"}
-    blocks.append(Block("figures", images=tuple(Image(f"{sim.case.maneuver}: {captions[p]}", pngs[f"{prefix}_{p}.png"])
-                                                for p in PANELS)))
+    blocks.append(Block("figures", images=tuple(Image(f"{sim.case.maneuver}: {_CAPTIONS.get(p, p)}",
+                                                      pngs[f"{prefix}_{p}.png"])
+                                                for p in (PANELS if panels is None else panels))))
     return blocks
 
 
@@ -412,15 +495,24 @@ def _study_maneuver(spec) -> str | None:
     return (outside or names)[0]
 
 
-def _braking_cost_section(d) -> Section:
-    """What braking costs on the standard maneuvers (``compare.braking_cost``) at the grid's lowest
-    and highest CG height: the adaptive gains (each point's own) against the robust one (the
-    worst-case point's), the uncontrolled car for reference, and the ordinary drive."""
-    from rolldesign.analysis.compare import (DRIVE_COLUMNS, MANEUVER_COLUMNS, ORDINARY_AY_LIMIT_MPS2,
-                                             STANDARD_MANEUVERS, braking_cost, drive_rows, maneuver_rows)
+def _braking_cost(d):
+    """``compare.braking_cost`` at the grid's lowest and highest CG height."""
+    from rolldesign.analysis.compare import braking_cost
 
     hs = sorted({p.params.h for p in d.points})
-    cost = braking_cost(d, (hs[0], hs[-1]) if len(hs) > 1 else (hs[0],))
+    return braking_cost(d, (hs[0], hs[-1]) if len(hs) > 1 else (hs[0],))
+
+
+def _braking_cost_section(d, cost) -> Section:
+    """What braking costs on the standard maneuvers (``cost``, ``_braking_cost``) at the grid's
+    lowest and highest CG height: the adaptive gains (each point's own) against the robust one (the
+    worst-case point's), the uncontrolled car for reference, and the ordinary drive; a chart."""
+    from rolldesign.analysis.compare import (CONTROLLERS, DRIVE_COLUMNS, MANEUVER_COLUMNS, ORDINARY_AY_LIMIT_MPS2,
+                                             STANDARD_MANEUVERS, drive_rows, maneuver_rows)
+    from rolldesign.analysis.report_plots import braking_cost_png
+    from rolldesign.design.gains import brake_capacity_n
+
+    limit, cap = float(d.spec.limits.ltr_limit), brake_capacity_n(d.spec)
     lim = "unlimited" if math.isinf(cost.max_brake_force_n) else f"at most {_fmt(cost.max_brake_force_n)} N"
     blocks = [_p(
         f"The design's own loop (true state, no estimator: the gain laws compared, not the estimator) on "
@@ -430,8 +522,21 @@ def _braking_cost_section(d) -> Section:
         f"activation {cost.activation}, speed law {cost.speed_dynamics}, brake force {lim}. The true vehicle is the "
         "grid point of each height; adaptive: its own gain (the estimator on the right model), robust: the "
         "worst-case point's gain. Impulse: the integral of |u| dt.")]
-    blocks.append(_t("Braking cost per true CG height and maneuver",
-                     MANEUVER_COLUMNS, [[Cell(x, numeric=i >= 2) for i, x in enumerate(r)] for r in maneuver_rows(cost)]))
+    col = {name: i for i, name in enumerate(MANEUVER_COLUMNS)}
+    shown = {"none": "none", "proportional": "adaptive", "robust": "robust"}
+    keys = [(h, name) for h in cost.heights_m for name, _ in STANDARD_MANEUVERS]  # maneuver_rows' order
+    rows = []
+    for (h, name), texts in zip(keys, maneuver_rows(cost)):
+        flags = {}
+        for ctl in CONTROLLERS:
+            m = cost.maneuver_cost(h, name, ctl)
+            flags[col.get(f"peak |LTR| {shown[ctl]}")] = m.peak_abs_ltr > limit
+            flags[col.get(f"peak brake {shown[ctl]} [N]")] = m.peak_brake_force_n > cap
+        rows.append([Cell(x, numeric=i >= 2, over=bool(flags.get(i))) for i, x in enumerate(texts)])
+    blocks.append(_t("Braking cost per true CG height and maneuver", MANEUVER_COLUMNS, rows))
+    blocks.append(Block("figures", images=(Image(
+        "Adaptive against robust on the standard maneuvers: peak |LTR_d| (limit dashed), brake impulse, speed lost",
+        braking_cost_png(cost, ltr_limit=limit, title=d.spec.name)),)))
     for h in cost.heights_m:
         a, r = ([cost.maneuver_cost(h, n, c) for n, _ in STANDARD_MANEUVERS] for c in ("proportional", "robust"))
         ia, ir = sum(m.brake_impulse_ns for m in a), sum(m.brake_impulse_ns for m in r)
@@ -453,48 +558,172 @@ def _braking_cost_section(d) -> Section:
     return Section("braking-cost", "Braking cost on standard maneuvers", tuple(blocks))
 
 
-# --------------------------------------------------------------------------- content
-def _verify_section(d, result) -> Section:
-    """The adversarial search of `rolldesign verify` (verify.run_verify), run by the caller."""
-    from rolldesign.analysis.verify import CONTROLLED, verify_files
-
+# --------------------------------------------------------------------------- verdict and verify
+def _verify_section(d, v) -> Section:
+    """The adversarial search of `rolldesign verify` (``v``: a ``verify_summary.VerifySummary``)."""
+    limit = v.ltr_limit
+    origin = ("Read back from the verify.json of an earlier `rolldesign verify` run of this very spec (same "
+              "canonical SHA-256, same rolldesign version), not rerun for this page. " if v.reused else "")
     blocks = [_p(
-        f"The worst steering input found within {result.max_steering_wheel_angle_deg:g} deg and "
-        f"{result.max_steering_wheel_rate_degps:g} deg/s at the steering wheel (CasADi + IPOPT on a smoothed "
-        "threshold, then the exact switched loop re-simulated: the peaks below are exact for the input found, "
-        "and a lower bound on the true worst case, docs/verify.md). Reproduce with "
+        f"{origin}The worst steering input found within {v.max_steering_wheel_angle_deg:g} deg and "
+        f"{v.max_steering_wheel_rate_degps:g} deg/s at the steering wheel (a global search, then CasADi + IPOPT on "
+        "a smoothed threshold, every input re-simulated with the exact switched loop: the peaks below are exact for "
+        "the input found, and a lower bound on the true worst case, docs/verify.md). Reproduce with "
         f"`rolldesign verify specs/{d.source_file}`.")]
-    broken = [c for c in result.cases if c.breaks_limit and c.controller in CONTROLLED]
-    if broken:
-        worst = max(broken, key=lambda c: c.peak_ltr)
+    if v.breaking:
+        worst = max(v.breaking, key=lambda c: c.peak_ltr)
         blocks.append(_p(
-            f"The design set is NOT a worst case: {len(broken)} controlled case(s) break the LTR limit "
-            f"{result.ltr_limit:g}; the worst, {worst.point.label} at {worst.speed_mps:g} m/s with the "
+            f"The design set is NOT a worst case: {len(v.breaking)} controlled case(s) break the LTR limit "
+            f"{limit:g}; the worst, {worst.label} at {worst.speed_mps:g} m/s with the "
             f"{worst.controller} controller, reaches peak |LTR| {worst.peak_ltr:.4f} against "
-            f"{worst.design_peak_ltr:.4f} for the design set ({worst.design_scenario.maneuver})."))
+            f"{worst.design_peak_ltr:.4f} for the design set ({worst.design_maneuver})."))
     else:
-        blocks.append(_p(f"No input found breaks the LTR limit {result.ltr_limit:g} for a controlled case."))
-    rows = [[_c(c.point.label), _c(c.speed_mps), _c(c.controller), _c(c.gain), _c(c.design_peak_ltr),
-             _c(f"{c.design_scenario.maneuver} x{c.design_scenario.fraction:g}"), _c(c.peak_ltr), _c(c.t_peak_s),
-             _c(c.found_by), _c("BREAKS" if (c.breaks_limit and c.controller in CONTROLLED)
-                                else ("exceeds" if c.breaks_limit else "ok"))]
-            for c in result.cases]
+        blocks.append(_p(f"No input found breaks the LTR limit {limit:g} for a controlled case."))
+    rows = [[_c(c.label), _c(c.speed_mps), _c(c.controller), _c(c.gain),
+             _c(c.design_peak_ltr, over=c.design_peak_ltr > limit),
+             _c(f"{c.design_maneuver} x{c.design_fraction:g}"), _c(c.peak_ltr, over=c.peak_ltr > limit),
+             _c(c.t_peak_s), _c(c.found_by),
+             _c("BREAKS" if c.breaks else ("exceeds" if c.breaks_limit else "ok"), over=c.breaks_limit)]
+            for c in v.rows]
     blocks.append(_t("Worst input found per grid point, speed and controller",
                      ("grid point", "speed [m/s]", "controller", "K", "design set peak |LTR|", "design maneuver",
                       "verify peak |LTR|", "t peak [s]", "found by", "limit"), rows))
-    for w in result.warnings:
+    for w in v.warnings:
         blocks.append(_p(f"Warning: {w}"))
-    pngs = {rel.split("/", 1)[1]: data for rel, data in verify_files(result).items() if rel.endswith(".png")}
-    if pngs:
-        blocks.append(Block("figures", images=tuple(Image(name, pngs[name]) for name in sorted(pngs))))
+    if v.plots:
+        blocks.append(Block("figures", images=tuple(Image(name, png) for name, png in v.plots)))
     return Section("verify", "Adversarial verification", tuple(blocks))
+
+
+def _worst_case_label(d) -> str:
+    from rolldesign.spec.grid import worst_case_index
+
+    p = d.points[worst_case_index(d.spec)].params
+    return f"h={p.h:g} m, k={p.k:g} N m/rad, c={p.c:g} N m s/rad"
+
+
+def _verdict_section(d, j: _Json, summary, verify, sims, verify_note: str) -> Section:
+    """The page's first section: the design set's margins per grid point (``summary``, a
+    ``summary.SynthSummary``), verify's result (``verify`` or None, then ``verify_note``), the closed
+    loop at the worst case (``sims``), a table per grid point and the two charts."""
+    from rolldesign.analysis.report_plots import gain_schedule_png, peak_ltr_png
+    from rolldesign.analysis.summary import ZERO_MARGIN
+    from rolldesign.spec.grid import worst_case_index
+
+    limit = summary.ltr_limit
+    rows = summary.rows
+    blocks: list[Block] = []
+    if not rows:
+        blocks.append(_status("note", "The spec has no `design` section: no gains to judge; the closed loop below is "
+                                      "the uncontrolled car (and the sliding-mode law, if designed)."))
+    else:
+        n = len(rows)
+        peaks = [r.peak_ltr for r in rows]
+        failing = [r for r in rows if not r.feasible or r.peak_ltr > limit]
+        t = summary.tightest
+        if not failing:
+            blocks.append(_status("ok" if not summary.at_limit else "warn", (
+                f"Design set holds at {f'all {n} grid points' if n > 1 else 'its grid point'}: peak |LTR_d| "
+                f"{_pk(min(peaks), limit)} .. {_pk(max(peaks), limit)} against "
+                f"the limit {limit:g}; smallest margin {t.margin:.3g} ({t.margin_pct:.3g} %) at {t.label} "
+                f"({t.maneuver} x{t.steering_fraction:g} at {t.speed_mps:g} m/s).")))
+            if summary.at_limit:
+                blocks.append(_status("warn", (
+                    f"No margin at {len(summary.at_limit)} of {n} grid points (less than {ZERO_MARGIN:.1%} of the "
+                    "limit): the design set sits at the limit there, so an input outside it can break it; "
+                    "design.ltr_margin keeps headroom (docs/harden.md).")))
+        else:
+            w = max(failing, key=lambda r: r.peak_ltr)
+            blocks.append(_status("fail", (
+                f"Design set FAILS at {len(failing)} of {n} grid points ({', '.join(r.label for r in failing)}; "
+                "emitted under design.on_infeasible: emit): worst peak |LTR_d| "
+                f"{_pk(w.peak_ltr, limit)} at {w.label} against the limit {limit:g}.")))
+        over = summary.over_brake_capacity
+        if over:
+            top = max(over, key=lambda r: r.peak_brake_force_n)
+            blocks.append(_status("warn", (
+                f"The design set needs more brake force than the tyres can give at {len(over)} of {n} grid points: "
+                f"up to {top.peak_brake_force_n:.0f} N at {top.label} against F_max = mu m g / 2 = "
+                f"{summary.brake_capacity_n:.0f} N (vehicle.tyre_road_friction = {summary.tyre_road_friction:g}).")))
+    if verify is not None:
+        controlled = [r for r in verify.rows if r.controlled]
+        w = verify.worst_controlled
+        again = " (read back from verify.json, same spec hash)" if verify.reused else ""
+        if verify.breaking:
+            worst = max(verify.breaking, key=lambda r: r.peak_ltr)
+            blocks.append(_status("fail", (
+                f"verify breaks the limit at {len(verify.broken_points)} of {len(verify.points)} grid points "
+                f"({len(verify.breaking)} of {len(controlled)} controlled cases){again}: worst peak |LTR_d| "
+                f"{_pk(worst.peak_ltr, limit)} at {worst.label}, {worst.speed_mps:g} m/s, {worst.controller} (design set "
+                f"{_pk(worst.design_peak_ltr, limit)}): the design set is not a worst case.")))
+        elif w is not None:
+            blocks.append(_status("ok", (
+                f"verify finds no input that breaks the limit ({len(controlled)} controlled cases at "
+                f"{len(verify.points)} grid points){again}: worst peak |LTR_d| {_pk(w.peak_ltr, limit)} at {w.label}, "
+                f"{w.controller}; margin {limit - w.peak_ltr:.3g}.")))
+    elif verify_note:
+        blocks.append(_status("note", verify_note))
+    wc = d.points[worst_case_index(d.spec)]
+    for sim in sims:
+        over = [(r.label, r.metrics.peak_abs_ltr) for r in sim.runs
+                if r.label != "none" and r.metrics.peak_abs_ltr > limit]
+        controlled = [r.metrics.peak_abs_ltr for r in sim.runs if r.label != "none"]
+        if over:
+            blocks.append(_status("fail", (
+                f"Closed loop at the worst case ({wc.label}), '{sim.case.maneuver}': above the limit: "
+                + ", ".join(f"{label} {_pk(peak, limit)}" for label, peak in over) + ".")))
+        elif controlled:
+            blocks.append(_status("ok", (
+                f"Closed loop at the worst case ({wc.label}), '{sim.case.maneuver}': every controller within the "
+                f"limit (peak |LTR_d| up to {_pk(max(controlled), limit)}).")))
+    if rows:
+        axes = summary.varying_axes
+        cols = (["index", "h [m]"] + (["k [N m/rad]"] if "k" in axes else [])
+                + (["c [N m s/rad]"] if "c" in axes else []))
+        cols += ["K (artifact sign)", "binding maneuver", "design set peak |LTR|", "margin", "margin [%]",
+                 "uncontrolled peak |LTR|", "peak brake [N]"]
+        ctls = verify.controllers if verify is not None else ()
+        cols += [f"verify {c}" for c in ctls]
+        table = []
+        for i, r in enumerate(rows):
+            b = f"gains.entries.{i}"
+            row = [j.cell(f"{b}.index"), j.cell(f"{b}.cg_height_m")]
+            if "k" in axes:
+                row.append(j.cell(f"{b}.roll_stiffness_nm_per_rad"))
+            if "c" in axes:
+                row.append(j.cell(f"{b}.roll_damping_nms_per_rad"))
+            row += [j.cell(f"{b}.gain"), _c(f"{r.maneuver} x{r.steering_fraction:g} at {r.speed_mps:g} m/s"),
+                    dataclasses.replace(j.cell(f"{b}.peak_ltr_simulation", limit=limit), over=r.peak_ltr > limit
+                                        or not r.feasible),
+                    _c(float(f"{r.margin:.6g}"), over=r.margin < 0),
+                    _c(float(f"{r.margin_pct:.4g}"), over=r.margin < 0),
+                    j.cell(f"{b}.peak_ltr_uncontrolled", limit=limit),
+                    dataclasses.replace(j.cell(f"{b}.peak_brake_force_n"), over=r.over_brake_capacity)]
+            for c in ctls:
+                vr = verify.worst_at(r.index, c)
+                row.append(_c("-") if vr is None else _c(vr.peak_ltr, over=vr.breaks_limit))
+            table.append(row)
+        blocks.append(_t(f"Per grid point: the design set at the shipped gains, margin = {limit:g} - peak"
+                         + (", verify's worst input per controller (over its speeds)" if ctls else ""), cols, table))
+        blocks.append(_p(f"Red: above the LTR limit {limit:g} (a peak or a negative margin), an infeasible point, or a "
+                         f"brake force above the tyres' capacity {summary.brake_capacity_n:.0f} N."))
+        robust = next((r.gain_physical for r in rows if r.index == wc.index), None)
+        uncontrolled = [float(e.peak_ltr_uncontrolled) for e in d.gains.entries]
+        blocks.append(Block("figures", images=(
+            Image("Gain schedule against CG height (physical sign)",
+                  gain_schedule_png(rows, robust_gain=robust, title=d.spec.name)),
+            Image("Peak |LTR_d| against CG height: design set, uncontrolled" + (", verify" if verify else "")
+                  + ", limit", peak_ltr_png(rows, uncontrolled=uncontrolled, ltr_limit=limit, verify=verify,
+                                            title=d.spec.name)),
+        )))
+    return Section("verdict", "Verdict", tuple(blocks))
 
 
 def report_content(d, *, monte_carlo_runs: int = DEFAULT_MONTE_CARLO_RUNS,
                    noise_std_ay_mps2: float = DEFAULT_NOISE_AY_MPS2,
                    noise_std_phi_rad: float = math.radians(DEFAULT_NOISE_ROLL_DEG),
                    duration_s: float | None = None, progress: Progress | None = None,
-                   verify_result=None) -> ReportContent:
+                   verify=None) -> ReportContent:
     """Everything on the report page of design ``d``.
 
     Parameters
@@ -509,9 +738,10 @@ def report_content(d, *, monte_carlo_runs: int = DEFAULT_MONTE_CARLO_RUNS,
         runs until 1 s after its maneuver ends.
     progress : callable ``(done, total)`` or None
         Simulation steps done over all runs.
-    verify_result : verify.VerifyResult or None
-        The adversarial search of ``verify.run_verify`` (slow: run by the caller); None leaves
-        its section out and says so.
+    verify : verify_summary.VerifySummary or None
+        The adversarial search (``verify_summary.verify_summary`` of a ``verify.run_verify``
+        result, slow: run by the caller; or ``load_verify_json`` of an earlier run's verify.json);
+        None leaves its section out and says so.
 
     Returns
     -------
@@ -521,23 +751,39 @@ def report_content(d, *, monte_carlo_runs: int = DEFAULT_MONTE_CARLO_RUNS,
     from rolldesign.sim.maneuvers import maneuver_end_time
     from rolldesign.analysis.plots import simulation_plots
     from rolldesign.analysis import simulate as sm
+    from rolldesign.analysis.summary import synth_summary
+    from rolldesign.spec.grid import worst_case_index
 
     spec = d.spec
     artifact = json.loads(emit_json(d))
     j = _Json(artifact)
+    paper = paper_of(spec)
+    worst = d.points[worst_case_index(spec)]
 
-    # The work list: one simulation per maneuver, then the estimator study.
+    # The work list: one simulation per maneuver at the worst case, the paper's elk on its car (the
+    # MMST spec only), then the estimator study.
     controllers = sm.default_controllers(d)
-    cases = [sm.make_case(spec, name, duration_s=duration_s) for name in spec.maneuvers]
+    cases = [sm.make_case(spec, name, duration_s=duration_s, truth=worst.params) for name in spec.maneuvers]
+    elk_case = None
+    if paper == MMST_SPEC and d.gains is not None and "elk" in spec.maneuvers:
+        car = [p for p in d.points if math.isclose(p.params.h, PAPER_ELK_CG_HEIGHT_M, rel_tol=0.0, abs_tol=1e-9)]
+        if car:
+            elk_case = sm.make_case(spec, "elk", duration_s=duration_s, truth=car[0].params)
     study = _study_maneuver(spec) if len(d.points) > 1 and d.gains is not None else None
     study_cases = []
     if study is not None:
         man = spec.maneuvers[study]
         dur = maneuver_end_time(man, spec.limits.max_steering_wheel_angle_deg) + 1.0
         study_cases = [sm.make_case(spec, study, truth=gp.params, duration_s=dur) for gp in d.points]
-    total = sum(sm.steps_of(c) * len(controllers) for c in cases)
+    sim_cases = cases + ([elk_case] if elk_case is not None else [])
+    total = sum(sm.steps_of(c) * len(controllers) for c in sim_cases)
+    mc_case = None
     if study_cases:
-        total += sum(sm.steps_of(c) for c in study_cases) + sm.steps_of(study_cases[0]) * monte_carlo_runs
+        # The Monte Carlo's true vehicle: the grid point farthest in h from the estimator's initial
+        # model (the first on a tie), the hardest for the estimator to reach.
+        h0 = d.points[d.bank.initial_index].params.h
+        mc_case = max(study_cases, key=lambda c: abs(c.truth.h - h0))
+        total += sum(sm.steps_of(c) for c in study_cases) + sm.steps_of(mc_case) * monte_carlo_runs
     done = [0]  # steps of the runs finished so far
 
     def within(k: int, _total: int = 0) -> None:  # steps done inside the current run(s)
@@ -553,32 +799,48 @@ def report_content(d, *, monte_carlo_runs: int = DEFAULT_MONTE_CARLO_RUNS,
 
         return f
 
-    sim_blocks: list[Block] = []
-    for case in cases:
+    def simulate(case, title: str):
         sim = sm.run_case(d, case, controllers, Sensors(), progress=within if progress else None)
         done[0] += sm.steps_of(case) * len(controllers)
-        pngs = simulation_plots(sim, ltr_limit=spec.limits.ltr_limit, prefix=f"simulate_{case.maneuver}",
-                                title=f"{spec.name}, {case.maneuver}")
+        return sim, simulation_plots(sim, ltr_limit=spec.limits.ltr_limit, prefix=f"simulate_{case.maneuver}",
+                                     title=title)
+
+    sims, sim_blocks = [], []
+    for case in cases:
+        sim, pngs = simulate(case, f"{spec.name}, {case.maneuver}, worst case h = {case.truth.h:g} m")
+        sims.append(sim)
         sim_blocks += _simulation_blocks(d, sim, pngs)
+    elk_blocks: list[Block] = []
+    if elk_case is not None:
+        sim, pngs = simulate(elk_case, f"{spec.name}, elk, the paper's car h = {elk_case.truth.h:g} m")
+        elk_blocks = _simulation_blocks(
+            d, sim, pngs, panels=("ltr", "brake", "speed", "cg_estimate"),
+            heading=f"The paper's elk test on its car (section 4, Fig. 4-7): h = {elk_case.truth.h:g} m",
+            caption=f"The paper's elk test on its car, h = {elk_case.truth.h:g} m")
 
     sections = [_spec_section(d, j), _estimator_section(d, j), _gains_section(d, j), _lmi_section(d, j)]
     step_test = None
-    if spec.name == LMI_SPEC and d.sliding is not None and spec.design is not None:
+    if paper == LMI_SPEC and d.sliding is not None and spec.design is not None:
         from rolldesign.design.slidingmode import paper_step_test
 
         step_test = paper_step_test(spec, sliding=d.sliding)
-    rep = _reproduction_section(d, j, step_test)
+    rep = _reproduction_section(d, j, step_test, elk_blocks)
     if rep is not None:
         sections.append(rep)
-    sim_intro = _p("Every maneuver of the spec at the steering limit and the speed limit, the true vehicle the "
-                   "grid's first point (for mmst_table2 the paper's car, h = 0.5 m), ideal sensors; controllers: "
-                   f"{', '.join(c.label for c in controllers)} (docs/simulate.md). Reproduce one with "
-                   f"`rolldesign simulate specs/{d.source_file} --maneuver NAME`.")
-    sections.append(Section("simulations", "Closed-loop simulations", tuple([sim_intro] + sim_blocks)))
+    sim_intro = _p(f"Every maneuver of the spec at the steering limit and the speed limit, with the true vehicle at "
+                   f"the grid's worst case, {_worst_case_label(d)} (spec.grid.worst_case_index: the highest CG, "
+                   "softest and least damped suspension; the robust gain's design point and the estimator's "
+                   f"worst case), ideal sensors; controllers: {', '.join(c.label for c in controllers)} "
+                   "(docs/simulate.md). Reproduce one with "
+                   f"`rolldesign simulate specs/{d.source_file} --maneuver NAME` (its default true vehicle is this "
+                   "worst case).")
+    sections.append(Section("simulations", "Closed-loop simulations at the worst case",
+                            tuple([sim_intro] + sim_blocks)))
     if d.gains is not None:
-        sections.append(_braking_cost_section(d))
+        sections.append(_braking_cost_section(d, _braking_cost(d)))
 
     if study_cases:
+        limit = float(spec.limits.ltr_limit)
         blocks = [_p(f"The adaptive controller on '{study}' (until 1 s after it ends) with the true vehicle at "
                      "every grid point, ideal sensors: does the estimator end on the right model, and when?")]
         rows = []
@@ -589,40 +851,48 @@ def report_content(d, *, monte_carlo_runs: int = DEFAULT_MONTE_CARLO_RUNS,
             done[0] += sm.steps_of(case)
             m = run.metrics
             rows.append([_c(case.truth.h), _c(m.right_model), _c(f"{m.final_model} (h={hs[m.final_model]:g})"),
-                         _c(m.final_model == m.right_model), _c(m.time_to_right_model_s),
-                         _c(m.first_right_model_s), _c(m.peak_abs_ltr), _c(m.peak_brake_force_n)])
+                         _c(m.final_model == m.right_model, over=m.final_model != m.right_model),
+                         _c(m.time_to_right_model_s), _c(m.first_right_model_s),
+                         _c(m.peak_abs_ltr, over=m.peak_abs_ltr > limit), _c(m.peak_brake_force_n)])
         blocks.append(_t("Right model per true CG height (adaptive, ideal sensors)",
                          ("true h [m]", "right model", "model at end", "right", "time to right model [s]",
                           "first selected [s]", "peak |LTR|", "peak brake [N]"), rows))
         if monte_carlo_runs:
-            case = study_cases[0]
+            case = mc_case
             sens = Sensors(noise_std_ay_mps2=noise_std_ay_mps2, noise_std_phi_rad=noise_std_phi_rad, seed=0)
             mc = sm.monte_carlo(d, case, sens, monte_carlo_runs, progress=within if progress else None)
             done[0] += sm.steps_of(case) * monte_carlo_runs
             blocks.append(_p(f"Noise: a_y {noise_std_ay_mps2:g} m/s^2 and roll angle "
                              f"{math.degrees(noise_std_phi_rad):g} deg standard deviation per sample, true h = "
-                             f"{case.truth.h:g} m. " + sm.monte_carlo_text(mc, hs) + "."))
+                             f"{case.truth.h:g} m (the grid point farthest from the estimator's initial model, the "
+                             "hardest for it to reach). " + sm.monte_carlo_text(mc, hs) + "."))
             rows = [[_c(int(mc.seeds[i])), _c(f"{int(mc.final_model[i])} (h={hs[mc.final_model[i]]:g})"),
-                     _c(bool(mc.final_model[i] == mc.right_model)),
+                     _c(bool(mc.final_model[i] == mc.right_model), over=bool(mc.final_model[i] != mc.right_model)),
                      _c(None if not np.isfinite(mc.time_to_right_model_s[i]) else float(mc.time_to_right_model_s[i])),
-                     _c(float(mc.fraction_right_after_start[i])), _c(float(mc.peak_abs_ltr[i]))]
+                     _c(float(mc.fraction_right_after_start[i])),
+                     _c(float(mc.peak_abs_ltr[i]), over=float(mc.peak_abs_ltr[i]) > limit)]
                     for i in range(len(mc.seeds))]
             blocks.append(_t("Monte Carlo runs", ("seed", "model at end", "right", "time to right model [s]",
                                                   "fraction of time right", "peak |LTR|"), rows))
         sections.append(Section("estimator-study", "Estimator in the loop", tuple(blocks)))
 
-    if verify_result is not None:
-        sections.append(_verify_section(d, verify_result))
+    how = (f"run `rolldesign verify specs/{d.source_file}` (then `rolldesign report` reads its verify.json back "
+           "instead of searching again)")
+    if verify is not None:
+        sections.append(_verify_section(d, verify))
     elif d.gains is not None:
         sections.append(Section("verify", "Adversarial verification", (
-            _p(f"Not run for this page (`rolldesign report --no-verify`); run `rolldesign verify specs/{d.source_file}`."),)))
+            _p(f"Not run for this page (`rolldesign report --no-verify`); {how}."),)))
+    note = f"verify: not run for this page; {how}." if d.gains is not None else ""
+    sections.insert(0, _verdict_section(d, j, synth_summary(d), verify, sims, note))
 
     return ReportContent(
         title=f"rolldesign report: {spec.name}",
         subtitle=spec.description,
         sections=tuple(sections),
         footer=(f"rolldesign {__version__}, spec {d.source_file} (SHA-256 {d.spec_sha256}). Numbers in tables "
-                "marked with a dotted underline are the JSON artifact's (hover for the JSON path)."),
+                "marked with a dotted underline are the JSON artifact's (hover for the JSON path); red ones exceed "
+                "a limit."),
         artifact=artifact,
     )
 

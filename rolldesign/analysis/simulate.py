@@ -2,9 +2,10 @@
 ``rolldesign simulate`` and the report): the true vehicle, the sampled controllers of
 ``rolldesign.sim.controllers`` in ``closedloop.simulate``, every signal, and the metrics.
 
-One ``Case`` is one scenario: a maneuver of the spec at an amplitude (a fraction of
+One ``Case`` is one scenario: a maneuver of the spec (or of the library, ``LIBRARY_MANEUVERS``:
+every profile of docs/maneuvers.md with its defaults) at an amplitude (a fraction of
 ``limits.max_steering_wheel_angle_deg``), entered at a speed, driven by a true vehicle
-(``RollParams``: on the grid or not). Each controller of the list runs it with the same sensors
+(``RollParams``: on the grid or not; ``rolldesign simulate`` defaults to ``worst_case_truth``). Each controller of the list runs it with the same sensors
 (same seed, so the same noise). Integration: ``closedloop.simulate`` (RK4, the brake force held
 over each step) with the largest step <= ``design.time_step_s`` that divides the estimator's
 sample time, so the controllers sample exactly at ``n Ts``; speed law ``design.speed_dynamics``
@@ -19,7 +20,9 @@ model"; None if it is not selected at the end), and the fraction of the time aft
 which the right model was selected.
 
 ``monte_carlo`` repeats the adaptive run with seeds ``seed, seed + 1, ...`` and counts how often
-the estimator ends on the right model.
+the estimator ends on the right model. ``summary_table`` and ``summary_lines`` give the terminal's
+summary (a row per metric, a column per controller, values over a limit flagged ``!``);
+``summary_rows`` the report's (a row per controller).
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ from rolldesign.sim.controllers import ControllerChoice, SampledController, Sens
 from rolldesign.errors import SpecError
 from rolldesign.sim.maneuvers import steering_wheel_deg
 from rolldesign.model.vehicle import RollParams
+from rolldesign.spec.schema import DoubleLaneChange, Elk, Fishhook, JTurn, Sine, SineWithDwell, StepSteer
 
 # (steps done, steps in all) after every chunk of simulated steps; for a progress bar.
 Progress = Callable[[int, int], None]
@@ -60,6 +64,11 @@ class Case:
         Run length, s.
     time_step_s : float
         Integration step, s (divides the estimator's sample time; ``integration_step``).
+    profile : a maneuver of ``spec.schema`` (``StepSteer`` ... ``Recorded``) or None
+        The steering profile; None: ``spec.maneuvers[maneuver]``. ``make_case`` sets it (the
+        spec's maneuver of that name, else the library's, ``LIBRARY_MANEUVERS``).
+    library : bool
+        The profile is a library maneuver with its defaults, not one of the spec's.
     """
 
     maneuver: str
@@ -68,6 +77,8 @@ class Case:
     truth: RollParams
     duration_s: float
     time_step_s: float
+    profile: object = None
+    library: bool = False
 
 
 @dataclass(frozen=True)
@@ -191,29 +202,83 @@ def integration_step(design_step_s: float, sample_time_s: float) -> float:
 
 
 def default_truth(spec) -> RollParams:
-    """The true vehicle when none is given: grid point 0 (lowest CG, first stiffness and
-    damping). For specs/mmst_table2.yaml this is the paper's Table 2 car (h = 0.5 m), the car of
-    its elk test (section 4, Fig. 4-7)."""
+    """The true vehicle of ``make_case`` when none is given: grid point 0 (lowest CG, first
+    stiffness and damping). For specs/mmst_table2.yaml this is the paper's Table 2 car
+    (h = 0.5 m), the car of its elk test (section 4, Fig. 4-7). ``rolldesign simulate`` defaults
+    to ``worst_case_truth`` instead."""
     from rolldesign.spec.grid import grid_axes
 
     hs, ks, cs = grid_axes(spec)
     return RollParams(h=hs[0], k=ks[0], c=cs[0])
 
 
+def worst_case_truth(spec) -> RollParams:
+    """The worst case of the grid (``spec.grid.worst_case_index``: highest CG, softest and least
+    damped suspension; the robust gain's design point and the estimator's initial model): the
+    true vehicle of ``rolldesign simulate`` when no ``--cg-height`` etc. is given."""
+    from rolldesign.spec.grid import grid_points, worst_case_index
+
+    return grid_points(spec)[worst_case_index(spec)].params
+
+
+# The maneuver library: every parametric profile of docs/maneuvers.md with its defaults, usable by
+# its type name (``--maneuver fishhook``) without a `maneuvers:` entry in the spec. A spec's own
+# maneuver of the same name takes precedence. (``recorded`` needs a file, so it is not here.)
+LIBRARY_MANEUVERS = {
+    "step_steer": StepSteer, "sine": Sine, "elk": Elk, "double_lane_change": DoubleLaneChange,
+    "fishhook": Fishhook, "sine_with_dwell": SineWithDwell, "j_turn": JTurn,
+}
+
+# The fastest entry speed simulated: the cap of limits.max_speed_mps (360 km/h).
+MAX_SPEED_MPS = 100.0
+
+
+def library_maneuver(name: str):
+    """The library's maneuver ``name`` (a type of docs/maneuvers.md) with every parameter at its
+    default; KeyError if there is none."""
+    return LIBRARY_MANEUVERS[name](type=name)
+
+
+def resolve_maneuver(spec, name: str):
+    """``(profile, from_library)``: the spec's maneuver ``name``, else the library's; SpecError
+    naming both lists (and a near miss) if neither has it."""
+    if name in spec.maneuvers:
+        return spec.maneuvers[name], False
+    if name in LIBRARY_MANEUVERS:
+        return library_maneuver(name), True
+    import difflib
+
+    known = ", ".join(sorted(spec.maneuvers)) or "none"
+    near = difflib.get_close_matches(name, list(spec.maneuvers) + list(LIBRARY_MANEUVERS), n=1, cutoff=0.6)
+    hint = f" (did you mean {near[0]!r}?)" if near else ""
+    raise SpecError(f"unknown maneuver {name!r}{hint}: the spec's maneuvers are {known}; the library's "
+                    f"(docs/maneuvers.md, with their defaults) are {', '.join(LIBRARY_MANEUVERS)}")
+
+
+def maneuver_of(spec, case: Case):
+    """The steering profile of ``case`` (``Case.profile``, or the spec's maneuver of its name)."""
+    return case.profile if case.profile is not None else spec.maneuvers[case.maneuver]
+
+
 def make_case(spec, maneuver: str, *, fraction: float = 1.0, speed_mps: float | None = None,
               truth: RollParams | None = None, duration_s: float | None = None) -> Case:
-    """A ``Case`` with the spec's defaults: amplitude ``fraction x limits.max_steering_wheel_angle_deg``,
+    """A ``Case`` with the spec's defaults: the maneuver of the spec named ``maneuver``, else the
+    library's (``resolve_maneuver``), amplitude ``fraction x limits.max_steering_wheel_angle_deg``,
     speed ``limits.max_speed_mps``, truth ``default_truth``, duration ``design.duration_s`` (10 s
     without a design section), step from ``design.time_step_s`` (1 ms without one)."""
-    if maneuver not in spec.maneuvers:
-        known = ", ".join(sorted(spec.maneuvers)) or "none"
-        raise SpecError(f"unknown maneuver {maneuver!r}: the spec's maneuvers are {known}")
+    from rolldesign.spec.checks import kmh
+
+    profile, library = resolve_maneuver(spec, maneuver)
     if not (0 < fraction <= 1):
         raise SpecError(f"--fraction must be in (0, 1], got {fraction:g}")
     d = spec.design
     speed = spec.limits.max_speed_mps if speed_mps is None else float(speed_mps)
     if not speed > 1.0:
         raise SpecError(f"--speed must exceed 1 m/s (the single-track model is singular at standstill), got {speed:g}")
+    if speed > MAX_SPEED_MPS:
+        meant = float(f"{speed / 3.6:.3g}")
+        raise SpecError(f"--speed must be <= {MAX_SPEED_MPS:g} m/s ({kmh(MAX_SPEED_MPS)} km/h), got {speed:g} m/s "
+                        f"({kmh(speed)} km/h); the speed is in m/s: for {speed:g} km/h give --speed {meant:g}")
     truth = default_truth(spec) if truth is None else truth
     if not (truth.h > 0 and truth.k > 0 and truth.c > 0):
         raise SpecError(f"the true vehicle needs h, k, c > 0, got h={truth.h:g} k={truth.k:g} c={truth.c:g}")
@@ -225,7 +290,8 @@ def make_case(spec, maneuver: str, *, fraction: float = 1.0, speed_mps: float | 
         raise SpecError(f"--duration must be > 0, got {duration:g}")
     step = integration_step(d.time_step_s if d is not None else 1e-3, spec.estimator.sample_time_s)
     return Case(maneuver=maneuver, amplitude_deg=fraction * spec.limits.max_steering_wheel_angle_deg,
-                speed_mps=speed, truth=truth, duration_s=duration, time_step_s=step)
+                speed_mps=speed, truth=truth, duration_s=duration, time_step_s=step, profile=profile,
+                library=library)
 
 
 def default_controllers(design) -> tuple[ControllerChoice, ...]:
@@ -293,7 +359,7 @@ def run_one(design, case: Case, choice: ControllerChoice, sensors: Sensors, *,
     """Simulate ``choice`` on ``case``. ``progress(steps)`` is called every few hundred steps
     with the number of steps done since the previous call."""
     spec = design.spec
-    man = spec.maneuvers[case.maneuver]
+    man = maneuver_of(spec, case)
     dt = case.time_step_s
     n = int(round(case.duration_s / dt))
     ts = spec.estimator.sample_time_s
@@ -373,7 +439,7 @@ def run_case(design, case: Case, controllers: Sequence[ControllerChoice], sensor
     runs = tuple(run_one(design, case, c, sensors, progress=tick if progress else None) for c in controllers)
     return Simulation(case=case, sensors=sensors, runs=runs, grid_h=grid_heights(design.points),
                       right_model=nearest_grid_index(design.spec, case.truth),
-                      maneuver_start_s=float(design.spec.maneuvers[case.maneuver].start_time_s))
+                      maneuver_start_s=float(maneuver_of(design.spec, case).start_time_s))
 
 
 def monte_carlo(design, case: Case, sensors: Sensors, n_runs: int, *, controller: ControllerChoice | None = None,
@@ -473,6 +539,108 @@ def text_table(columns: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     return "\n".join([line(cells[0]), "  ".join("-" * w for w in widths)] + [line(r) for r in cells[1:]])
 
 
+@dataclass(frozen=True)
+class SummaryTable:
+    """The terminal's summary: one row per metric, one column per controller (the transpose of
+    ``summary_rows``, so that four controllers fit 100 columns), every cell text.
+
+    Attributes
+    ----------
+    header : tuple of str
+        ``("", label, label, ...)``.
+    rows : tuple of tuple of str
+        The metric's name, then its value per controller. A value over its limit ends in ``!``,
+        every other value (and label) in a space, so that the digits stay aligned.
+    flagged : tuple of tuple of bool
+        Per cell of ``rows``: over its limit.
+    notes : tuple of str
+        What ``!`` means in this table (empty if nothing is flagged).
+    """
+
+    header: tuple[str, ...]
+    rows: tuple[tuple[str, ...], ...]
+    flagged: tuple[tuple[bool, ...], ...]
+    notes: tuple[str, ...]
+
+
+def summary_table(sim: Simulation, spec) -> SummaryTable:
+    """The summary of ``sim`` for the terminal, values over a limit flagged: peak |LTR_d| above
+    ``limits.ltr_limit``, peak brake force above what the tyres give, F_max = mu m g / 2
+    (``over_brake_capacity``). The brake force is the differential brake force u (the brakes of one
+    side), in kN."""
+    deg = 180.0 / math.pi
+    limit = spec.limits.ltr_limit
+    cap, over = over_brake_capacity(sim, spec)
+    over_labels = {label for label, _ in over}
+    runs = sim.runs
+
+    def row(name, fmt, flag=None):
+        # Every value ends in "!" (over its limit) or a space, so the digits of a column align.
+        flags = [bool(flag(r)) if flag is not None else False for r in runs]
+        return (name, *(fmt(r) + ("!" if f else " ") for r, f in zip(runs, flags))), (False, *flags)
+
+    spec_rows = [
+        row("peak |LTR|", lambda r: f"{r.metrics.peak_abs_ltr:.4f}", lambda r: r.metrics.peak_abs_ltr > limit),
+        row("t of peak |LTR| [s]", lambda r: f"{r.metrics.t_peak_ltr_s:.3f}"),
+        row("RMS roll [deg]", lambda r: f"{r.metrics.rms_roll_angle_rad * deg:.3f}"),
+        row("RMS roll rate [deg/s]", lambda r: f"{r.metrics.rms_roll_rate_radps * deg:.3f}"),
+        row("RMS LTR", lambda r: f"{r.metrics.rms_ltr:.4f}"),
+        row("RMS yaw rate [deg/s]", lambda r: f"{r.metrics.rms_yaw_rate_radps * deg:.3f}"),
+        row("RMS sideslip [deg]", lambda r: f"{r.metrics.rms_sideslip_rad * deg:.3f}"),
+        row("peak brake force [kN]", lambda r: f"{r.metrics.peak_brake_force_n / 1000.0:.2f}",
+            lambda r: r.label in over_labels),
+        row("brake impulse [kN s]", lambda r: f"{r.metrics.brake_impulse_ns / 1000.0:.2f}"),
+        row("speed lost [m/s]", lambda r: f"{r.metrics.speed_lost_mps:.2f}"),
+        row("model at end (h [m])", lambda r: f"{r.metrics.final_model} ({sim.grid_h[r.metrics.final_model]:g})"),
+        row("time to right model [s]", lambda r: _opt(r.metrics.time_to_right_model_s, ".3f")),
+    ]
+    rows = tuple(r for r, _ in spec_rows)
+    flagged = tuple(f for _, f in spec_rows)
+    notes = []
+    if any(r.metrics.peak_abs_ltr > limit for r in runs):
+        notes.append(f"peak |LTR| above limits.ltr_limit = {limit:g}")
+    if over_labels:
+        mu = spec.vehicle.tyre_road_friction
+        notes.append(f"peak brake force above what the tyres give, F_max = mu m g / 2 = {cap / 1000.0:.2f} kN "
+                     f"(mu = {mu:g})")
+    return SummaryTable(header=("", *(f"{r.label} " for r in runs)), rows=rows, flagged=flagged,
+                        notes=tuple(f"! {n}" for n in notes))
+
+
+def summary_lines(table: SummaryTable, *, width: int = 100, flag_style: Callable[[str], str] | None = None
+                  ) -> list[str]:
+    """``table`` as text lines of at most ``width`` columns: metric names left, values right-aligned;
+    if the controllers do not fit side by side, the columns are split into several tables, each
+    with the metric names. ``flag_style`` (e.g. red on a terminal) wraps each flagged cell after
+    it is padded, so the alignment holds; without it the ``!`` alone marks them."""
+    n = len(table.header)
+    cells = [table.header] + list(table.rows)
+    flags = [(False,) * n] + list(table.flagged)
+    widths = [max(len(r[i]) for r in cells) for i in range(n)]
+    chunks, cur, used = [], [], widths[0]
+    for i in range(1, n):
+        if cur and used + 2 + widths[i] > width:
+            chunks.append(cur)
+            cur, used = [], widths[0]
+        cur.append(i)
+        used += 2 + widths[i]
+    if cur:
+        chunks.append(cur)
+    out: list[str] = []
+    for c, cols in enumerate(chunks):
+        if c:
+            out.append("")
+        for j, (r, f) in enumerate(zip(cells, flags)):
+            parts = [r[0].ljust(widths[0])]
+            for i in cols:
+                text = r[i].rjust(widths[i])
+                parts.append(flag_style(text) if (f[i] and flag_style is not None) else text)
+            out.append("  ".join(parts).rstrip() if flag_style is None else "  ".join(parts))
+            if j == 0:
+                out.append("  ".join("-" * widths[i] for i in [0, *cols]))
+    return out + list(table.notes)
+
+
 def over_brake_capacity(sim: Simulation, spec) -> tuple[float, tuple[tuple[str, float], ...]]:
     """The tyres' differential brake capacity F_max = mu m g / 2 (N, ``gains.brake_capacity_n``) and
     the runs whose peak brake force exceeds it (by more than ``summary.BRAKE_RTOL``): ``(F_max,
@@ -495,9 +663,13 @@ def describe_case(sim: Simulation, spec) -> str:
     if s.noisy or s.bias_ay_mps2 or s.bias_phi_rad:
         sens = (f"sensors: a_y noise {s.noise_std_ay_mps2:g} m/s^2, bias {s.bias_ay_mps2:g} m/s^2; roll noise "
                 f"{math.degrees(s.noise_std_phi_rad):g} deg, bias {math.degrees(s.bias_phi_rad):g} deg; seed {s.seed}")
-    return (f"{spec.name}: '{c.maneuver}' at {c.amplitude_deg:g} deg (steering wheel), {c.speed_mps:g} m/s, "
-            f"{c.duration_s:g} s (step {c.time_step_s:g} s); true vehicle h={c.truth.h:g} m k={c.truth.k:g} "
-            f"c={c.truth.c:g}; right model {right} (h={sim.grid_h[right]:g} m); {sens}")
+    from rolldesign.spec.checks import kmh
+
+    lib = " (the library's, with its defaults: docs/maneuvers.md)" if c.library else ""
+    return (f"{spec.name}: '{c.maneuver}'{lib} at {c.amplitude_deg:g} deg (steering wheel), {c.speed_mps:g} m/s "
+            f"({kmh(c.speed_mps)} km/h), {c.duration_s:g} s (step {c.time_step_s:g} s); true vehicle "
+            f"h={c.truth.h:g} m k={c.truth.k:g} c={c.truth.c:g}; right model {right} (h={sim.grid_h[right]:g} m); "
+            f"{sens}")
 
 
 def monte_carlo_text(mc: MonteCarlo, grid_h: np.ndarray) -> str:

@@ -21,8 +21,8 @@
 
 # Version of this file format; this rolldesign reads version 1.
 schema_version: 1
-# Vehicle name: a C identifier that prefixes every macro, type and table of the generated header
-# (mmst_table2 -> MMST_TABLE2_N_MODELS, mmst_table2_gain). At most 48 characters.
+# Vehicle name: a lower-case C identifier that prefixes every macro, type and table of the
+# generated header (mmst_table2 -> MMST_TABLE2_N_MODELS, mmst_table2_gain). At most 36 characters.
 name: mmst_table2
 # Free text, copied into the artifacts. At most 2000 characters.
 description: >-
@@ -266,9 +266,12 @@ design:
 #     max_iter: 200                 # per solve
 #     tol: 1.0e-6
 
-# Output of the generated C header.
+# Output of the generated C artifacts.
 output:
   # Scalar type of the C tables: `float` (Cortex-M4 FPU, half the flash) or `double`.
   c_scalar: float
+  # `split`: N.h with extern declarations and N.c with the tables (once in the image, linker
+  # section hook, external symbols for the A2L); `header_only`: static const tables in N.h.
+  c_layout: split
 
 # (A `verification` section is written by `rolldesign harden`, never by hand: docs/harden.md.)

@@ -87,6 +87,10 @@ C_STANDARD_MACROS = {
 # The runtime's namespace: rd_real_t, rd_state, RD_CONFIG, RD_ERR_... (runtime/rolldesign_runtime.h).
 # A vehicle named "rd" would make rd_real_t a second time; "rd_config" would make RD_CONFIG_...
 RUNTIME_PREFIX = "rd"
+# rolldesign's own namespace: the generated include guards ROLLDESIGN_VEHICLE_<NAME>_H and the
+# runtime's rolldesign_runtime.h / ROLLDESIGN_RUNTIME_H (a vehicle "rolldesign_vehicle_x" would
+# make macros in the guards' space).
+TOOL_PREFIX = "rolldesign"
 
 # The name is also a directory and file name (N/N.h): Windows cannot create these, with any case.
 _WINDOWS_DEVICES = frozenset(["con", "prn", "aux", "nul", *(f"com{i}" for i in range(1, 10)),
@@ -194,8 +198,8 @@ def _check_verification(spec: Spec, n_points: int | None, add) -> None:
 def name_problems(name: str) -> list[str]:
     """Why ``name`` cannot be a spec name (empty if it can): the rules of ``name`` at load time."""
     out: list[str] = []
-    if not 1 <= len(name) <= 48:
-        out.append("must have 1 to 48 characters")
+    if not 1 <= len(name) <= spec_mod.MAX_NAME_LENGTH:
+        out.append(f"must have 1 to {spec_mod.MAX_NAME_LENGTH} characters")
     _check_name(name, lambda _path, msg: out.append(msg))
     return out
 
@@ -224,6 +228,11 @@ def _check_name(name: str, add) -> None:
         add("name", f"{name!r} is in the runtime's namespace (rd_real_t, rd_state, RD_CONFIG, RD_ERR_...: "
                     f"identifiers starting with 'rd_' in any case); choose another name (e.g. 'v_{name}')")
         return
+    if low == TOOL_PREFIX or low.startswith(TOOL_PREFIX + "_"):
+        add("name", f"{name!r} is in rolldesign's own namespace (the include guards ROLLDESIGN_VEHICLE_..._H, "
+                    f"the runtime's rolldesign_runtime.h and ROLLDESIGN_RUNTIME_H: identifiers starting with "
+                    f"'rolldesign_' in any case); choose another name (e.g. 'v_{name}')")
+        return
     if low in _WINDOWS_DEVICES:
         add("name", f"{name!r} is a reserved device name on Windows: the artifacts {name}/{name}.h could not be "
                     "created or checked out there; choose another name")
@@ -231,6 +240,10 @@ def _check_name(name: str, add) -> None:
     if name.startswith("__") or re.match(r"_[A-Z]", name):
         add("name", f"{name!r} is reserved: C reserves identifiers starting with '__' or '_' and an "
                     "uppercase letter")
+        return
+    if name.startswith("_"):
+        add("name", f"{name!r} is reserved: C reserves identifiers starting with '_' at file scope, where the "
+                    "generated tables are; start with a letter")
         return
     if "__" in name or name.endswith("_"):
         # The generated identifiers are NAME_SUFFIX: a trailing '_' makes NAME__SUFFIX.
@@ -243,6 +256,13 @@ def _check_name(name: str, add) -> None:
             add("name", f"{name!r} makes macros like {name.upper()}_N_MODELS, and {why}; "
                         f"choose another name (e.g. 'v_{name}')")
             return
+    if not re.fullmatch(r"[a-z0-9_]+", name):
+        # Macros are the name upper-cased, objects the name as it is: only on lower-case names is
+        # that one-to-one ('Car' and 'car' would both make CAR_N_MODELS and the include guard
+        # ROLLDESIGN_VEHICLE_CAR_H, and Car/ and car/ are one directory on Windows and macOS).
+        add("name", f"must be lower case (a-z, 0-9 and '_'), got {name!r}: its macros are upper-cased "
+                    f"({name.upper()}_N_MODELS) and its objects are not, so names that differ only in case "
+                    f"would collide in one firmware build; use e.g. {low!r}")
 
 
 # --------------------------------------------------------------------------- vehicle
@@ -379,45 +399,291 @@ def _check_bank(lengths: tuple[int, int, int] | None, add) -> int | None:
 def _check_roll_stability(spec: Spec, add) -> None:
     # Roll-plane model (MMST paper eq. (1)): Jxeq phi'' = -c phi' - (k - m g h) phi + m h a_y is
     # statically stable only if k > m g h; the bank (7) and every design stage assume it.
+    # Reported per roll stiffness: the heights where one k fails share the cause (k is too soft, or
+    # in the wrong unit: [90] for 90 kN m/rad fails at every height), so they are one message.
     veh = spec.vehicle
     u = spec.uncertainty
     hs = axis_values(u.cg_height_m)
     ks = axis_values(u.roll_stiffness_nm_per_rad)
     k_is_list = not isinstance(u.roll_stiffness_nm_per_rad, AxisRange)
-    unstable = [(h, i_k, k) for h in hs for i_k, k in enumerate(ks) if not k > veh.mass_kg * veh.gravity_mps2 * h]
-    for h, i_k, k in unstable[:_MAX_UNSTABLE_REPORTED]:
-        mgh = veh.mass_kg * veh.gravity_mps2 * h
-        path = f"uncertainty.roll_stiffness_nm_per_rad[{i_k}]" if k_is_list else "uncertainty.roll_stiffness_nm_per_rad"
-        add(path, f"at grid point h={h:g} k={k:g} (every c): k={_fmt(k)} <= m g h = "
-                  f"{_fmt(veh.mass_kg)}*{_fmt(veh.gravity_mps2)}*{_fmt(h)} = {mgh:g} N m/rad: the model is statically "
-                  f"roll-unstable at this point; raise the roll stiffness or lower the CG height")
+    mg = veh.mass_kg * veh.gravity_mps2
+
+    def path(i_k: int) -> str:
+        return f"uncertainty.roll_stiffness_nm_per_rad[{i_k}]" if k_is_list else "uncertainty.roll_stiffness_nm_per_rad"
+
+    # k <= m g h is monotone in h: the heights that fail for one k are the highest ones.
+    unstable = [(i_k, k, [h for h in hs if not k > mg * h]) for i_k, k in enumerate(ks)]
+    unstable = [(i_k, k, bad) for i_k, k, bad in unstable if bad]
+    for i_k, k, bad in unstable[:_MAX_UNSTABLE_REPORTED]:
+        h0 = bad[0]
+        if len(bad) == 1:
+            where = f"at grid point h={h0:g} k={k:g} (every c)"
+            mgh = f"{_fmt(veh.mass_kg)}*{_fmt(veh.gravity_mps2)}*{_fmt(h0)} = {mg * h0:g}"
+            at = "at this point"
+        else:
+            where = f"at grid point h={h0:g} k={k:g} (every c) and {_more_heights(bad[1:], len(bad) == len(hs))}"
+            mgh = f"{_fmt(veh.mass_kg)}*{_fmt(veh.gravity_mps2)}*h = {mg * h0:g} .. {mg * bad[-1]:g}"
+            at = f"at these {len(bad)} CG heights"
+        add(path(i_k), f"{where}: k={_fmt(k)} <= m g h = {mgh} N m/rad: the model is statically roll-unstable "
+                       f"{at}; raise the roll stiffness or lower the CG height{_stiffness_unit_hint(k, mg, hs)}")
     if len(unstable) > _MAX_UNSTABLE_REPORTED:
-        add("uncertainty", f"... and {len(unstable) - _MAX_UNSTABLE_REPORTED} more statically roll-unstable "
-                           "(h, k) pairs (k <= m g h)")
+        rest = unstable[_MAX_UNSTABLE_REPORTED:]
+        add("uncertainty", f"... and {len(rest)} more roll stiffnesses statically roll-unstable at some CG height "
+                           f"({sum(len(b) for _, _, b in rest)} more (h, k) pairs, k <= m g h)")
     # A barely stable point (k just above m g h) returns upright with the time constant
     # c / (k - m g h) of the slow root of Jxeq s^2 + c s + (k - m g h) (overdamped): 5e7 s for a
     # margin of 1e-4 N m/rad. No car does that, and the certified L1 norm integrates the impulse
     # response over many such time constants (memory and time grow as 1 / margin). The worst c
-    # of the grid is the binding one.
+    # of the grid is the binding one. Per roll stiffness, as above.
     cmax = max(axis_values(u.roll_damping_nms_per_rad))
+    need = cmax / MAX_ROLL_TIME_CONSTANT_S
     slow = []
-    for h in hs:
-        for i_k, k in enumerate(ks):
-            margin = k - veh.mass_kg * veh.gravity_mps2 * h
-            if margin > 0 and cmax > MAX_ROLL_TIME_CONSTANT_S * margin:
-                slow.append((h, i_k, k, margin))
-    for h, i_k, k, margin in slow[:_MAX_UNSTABLE_REPORTED]:
-        mgh = veh.mass_kg * veh.gravity_mps2 * h
-        need = cmax / MAX_ROLL_TIME_CONSTANT_S
-        path = f"uncertainty.roll_stiffness_nm_per_rad[{i_k}]" if k_is_list else "uncertainty.roll_stiffness_nm_per_rad"
-        add(path, f"at grid point h={_fmt(h)} k={_fmt(k)} c={_fmt(cmax)}: k - m g h = {margin:.3g} N m/rad (m g h = {mgh:.10g}): "
-                  f"the roll mode's time constant would be c / (k - m g h) = {cmax / margin:.3g} s, more than "
-                  f"{_fmt(MAX_ROLL_TIME_CONSTANT_S)} s; need a margin of at least c / {_fmt(MAX_ROLL_TIME_CONSTANT_S)} s "
-                  f"= {need:.4g} N m/rad (k >= {mgh + need:.10g}): raise the roll stiffness, lower the CG height "
-                  "or the roll damping")
+    for i_k, k in enumerate(ks):
+        bad = [h for h in hs if 0 < k - mg * h and cmax > MAX_ROLL_TIME_CONSTANT_S * (k - mg * h)]
+        if bad:
+            slow.append((i_k, k, bad))
+    for i_k, k, bad in slow[:_MAX_UNSTABLE_REPORTED]:
+        h0, h1 = bad[0], bad[-1]
+        m0, m1 = k - mg * h0, k - mg * h1  # the margin shrinks as h grows
+        tail = (f"need a margin of at least c / {_fmt(MAX_ROLL_TIME_CONSTANT_S)} s = {need:.4g} N m/rad "
+                f"(k >= {mg * h1 + need:.10g}): raise the roll stiffness, lower the CG height or the roll damping")
+        if len(bad) == 1:
+            add(path(i_k), f"at grid point h={_fmt(h0)} k={_fmt(k)} c={_fmt(cmax)}: k - m g h = {m0:.3g} N m/rad "
+                           f"(m g h = {mg * h0:.10g}): the roll mode's time constant would be c / (k - m g h) = "
+                           f"{cmax / m0:.3g} s, more than {_fmt(MAX_ROLL_TIME_CONSTANT_S)} s; {tail}")
+        else:
+            add(path(i_k), f"at grid point h={_fmt(h0)} k={_fmt(k)} c={_fmt(cmax)} and "
+                           f"{_more_heights(bad[1:], len(bad) == len(hs))}: k - m g h = {m0:.3g} .. {m1:.3g} N m/rad "
+                           f"(m g h = {mg * h0:.10g} .. {mg * h1:.10g}): the roll mode's time constant would be "
+                           f"c / (k - m g h) = {cmax / m0:.3g} .. {cmax / m1:.3g} s, more than "
+                           f"{_fmt(MAX_ROLL_TIME_CONSTANT_S)} s; {tail}")
     if len(slow) > _MAX_UNSTABLE_REPORTED:
-        add("uncertainty", f"... and {len(slow) - _MAX_UNSTABLE_REPORTED} more barely stable (h, k) pairs "
-                           f"(c / (k - m g h) > {_fmt(MAX_ROLL_TIME_CONSTANT_S)} s)")
+        rest = slow[_MAX_UNSTABLE_REPORTED:]
+        add("uncertainty", f"... and {len(rest)} more roll stiffnesses barely stable at some CG height "
+                           f"({sum(len(b) for _, _, b in rest)} more (h, k) pairs, c / (k - m g h) > "
+                           f"{_fmt(MAX_ROLL_TIME_CONSTANT_S)} s)")
+
+
+def _more_heights(more: list[float], every: bool) -> str:
+    """The other failing CG heights of one roll stiffness (the higher ones), for a collapsed
+    message: ``at h=0.8, 0.85``, ``at the 5 higher CG heights up to h=0.85``, ``every other CG
+    height of the grid (7, up to h=0.85)``."""
+    if len(more) <= 3:
+        listed = "h=" + ", ".join(f"{h:g}" for h in more)
+        return f"every other CG height of the grid ({listed})" if every else f"at {listed}"
+    if every:
+        return f"every other CG height of the grid ({len(more)}, up to h={more[-1]:g})"
+    return f"at the {len(more)} higher CG heights up to h={more[-1]:g}"
+
+
+def _stiffness_unit_hint(k: float, mg: float, hs: tuple[float, ...]) -> str:
+    """A unit hint for a roll stiffness far below m g h (at the lowest CG height by a factor 5):
+    the value read in kN m/rad (x 1000) or N m/deg (x 180/pi) that would be a plausible stiffness
+    (``_roll_stiffness_plausible``), or ``""``."""
+    if not k < 0.2 * mg * hs[0]:
+        return ""  # just too soft: no unit explains it
+    hints = [f"if k is in {unit}, write {_round_hint(k * f)}" for f, unit in ((1000.0, "kN m/rad"),
+                                                                             (180.0 / math.pi, "N m/deg"))
+             if _roll_stiffness_plausible(k * f, mg, hs)]
+    return "".join(f"; {h}" for h in hints)
+
+
+def _round_hint(v: float) -> str:
+    """A suggested value, rounded as a person would write it (4 significant digits)."""
+    return _fmt(float(f"{v:.4g}"))
+
+
+# --------------------------------------------------------------------------- plausibility (warnings)
+# Valid but unlikely values, most often a unit mistake (tonnes for kg, kN for N). They are warned
+# about, never refused: a spec may describe a vehicle nobody has built. Each range is stated
+# relative to the vehicle's own size, so that a 1:10 scale model (1.3 kg, 0.15 m track) passes as
+# a full-size car does. The bundled specs and the init template sit well inside every range
+# (docs/spec.md#plausibility-warnings gives their values).
+#
+# Mass per footprint area, m / (T (lv + lh)), kg/m^2: road vehicles about 150 .. 2000 (the bundled cars
+# 347 and 376, a loaded truck about 1600), a 1:10 scale model about 35 (mass ~ L^3, area ~ L^2).
+PLAUSIBLE_MASS_PER_FOOTPRINT_KG_M2 = (10.0, 5000.0)
+# Roll radius of gyration about the CG, sqrt(Jxx / m), over the track width T: the bundled specs
+# 0.37 and 0.35 (r = 0.55 m for the MMST car; a uniform box as wide as the track and half as high
+# would give 0.32).
+PLAUSIBLE_ROLL_GYRATION_PER_TRACK = (0.1, 1.0)
+# Yaw radius of gyration sqrt(Jzz / m) over sqrt(lv lh) (its square is the yaw "dynamic index",
+# near 1 for cars): the bundled specs 0.77 and 0.84 (r = 0.96 m for the MMST car).
+PLAUSIBLE_YAW_GYRATION_PER_AXLES = (0.5, 2.0)
+# Roll stiffness over the largest m g h of the grid (the static roll gradient is m g h / (k - m g h)
+# rad per g): the bundled specs 3.3 .. 7.5 (8.8 .. 25 deg/g); a road car's 4 .. 7 deg/g is 9 .. 15,
+# a race car's 0.5 deg/g about 100.
+# Above it k is warned of as too stiff (N mm/rad?); below 1, k <= m g h is an error.
+PLAUSIBLE_ROLL_STIFFNESS_PER_MGH_MAX = 300.0
+# Roll damping ratio c / (2 sqrt((k - m g h) Jxeq)) over the grid: the bundled specs 0.4 .. 0.6.
+# c = 0 (undamped, on purpose) is not warned of.
+PLAUSIBLE_ROLL_DAMPING_RATIO = (0.01, 10.0)
+# Axle cornering stiffness over the axle's static load (m g lh / L front, m g lv / L rear), 1/rad:
+# tyres 5 .. 30 per rad (the bundled specs 9.0 .. 30.2).
+PLAUSIBLE_CORNERING_PER_AXLE_LOAD = (1.0, 100.0)
+# limits.max_speed_mps above this (252 km/h) is warned of: most likely km/h.
+PLAUSIBLE_MAX_SPEED_MPS = 70.0
+
+
+def kmh(v_mps: float) -> str:
+    """A speed in km/h as printed beside m/s: ``34.4`` -> ``123.8``."""
+    return f"{v_mps * 3.6:.4g}"
+
+
+def speed_hint(v_mps: float, v_max_mps: float, *, v_min_mps: float = spec_mod.MIN_SPEED_MPS) -> str:
+    """``"; if it is in km/h, write 34.4"`` when ``v_mps`` read as km/h (rounded to 3 significant
+    digits, as a person would write it) lies in ``(v_min_mps, v_max_mps]``, else ``""``. A design
+    speed a little above the envelope (40 against 34.4) is just above it: its callers pass
+    ``v_min_mps = v_max_mps / 2``, so the hint needs a value about 2 .. 3.6 x too large."""
+    meant = float(f"{v_mps / 3.6:.3g}")
+    if max(v_min_mps, spec_mod.MIN_SPEED_MPS) < meant <= v_max_mps:
+        return f"; if it is in km/h, write {_fmt(meant)}"
+    return ""
+
+
+def _roll_stiffness_plausible(k: float, mg: float, hs: tuple[float, ...]) -> bool:
+    ratio = k / (mg * hs[-1])
+    return 1.2 <= ratio <= PLAUSIBLE_ROLL_STIFFNESS_PER_MGH_MAX
+
+
+def plausibility_warnings(spec: Spec, lines: Mapping[str, int]) -> list[Problem]:
+    """Valid values that are unlikely for the vehicle they describe, each with a unit hint: the
+    mass against the footprint, the inertias through their radii of gyration, the roll stiffness
+    against m g h, the roll damping ratio, the cornering stiffnesses against the axle loads, the
+    highest speed (km/h?). Run after ``physical_checks`` found nothing.
+
+    Parameters
+    ----------
+    spec : Spec
+        A spec without problems.
+    lines : Mapping[str, int]
+        Key path -> 1-based line.
+
+    Returns
+    -------
+    list[Problem]
+        Warnings (``Problem.file`` None); empty for the bundled specs. When the mass is
+        implausible, the checks judged against it are skipped: they would repeat its mistake.
+    """
+    out: list[Problem] = []
+
+    def add(path: str, message: str) -> None:
+        out.append(Problem(message, path=path, line=line_of(lines, path)))
+
+    veh = spec.vehicle
+    m = veh.mass_kg
+    lv, lh, t = veh.cg_to_front_axle_m, veh.cg_to_rear_axle_m, veh.track_width_m
+    wheelbase = lv + lh
+    rho = m / (t * wheelbase)
+    lo, hi = PLAUSIBLE_MASS_PER_FOOTPRINT_KG_M2
+    size = f"{_fmt(t)} m track and {wheelbase:g} m wheelbase"
+    if not lo <= rho <= hi:
+        light = rho < lo
+        hint = (f"; if this is tonnes, write {_round_hint(m * 1000.0)}" if light and lo <= rho * 1000.0 <= hi
+                else "")
+        add("vehicle.mass_kg", f"a vehicle of {_fmt(m)} kg? With a {size} that is {rho:.3g} kg per m^2 of "
+                               f"footprint m / (T (lv + lh)), {'below' if light else 'above'} the plausible "
+                               f"{_fmt(lo)} .. {_fmt(hi)} (road vehicles about 150 .. 2000, a 1:10 scale model "
+                               f"about 35){hint}. The inertia and stiffness checks, judged against the mass, are "
+                               "skipped")
+    else:
+        _plausible_inertias(spec, add)
+        _plausible_roll(spec, add)
+        _plausible_cornering(spec, add)
+    vmax = spec.limits.max_speed_mps
+    if vmax > PLAUSIBLE_MAX_SPEED_MPS:
+        meant = float(f"{vmax / 3.6:.3g}")
+        add("limits.max_speed_mps", f"{_fmt(vmax)} m/s is {kmh(vmax)} km/h, above the plausible "
+                                    f"{_fmt(PLAUSIBLE_MAX_SPEED_MPS)} m/s ({kmh(PLAUSIBLE_MAX_SPEED_MPS)} km/h) "
+                                    f"for a rollover design; if it is in km/h, write {_fmt(meant)}")
+    return out
+
+
+def _plausible_inertias(spec: Spec, add) -> None:
+    veh = spec.vehicle
+    m = veh.mass_kg
+    checks = (
+        ("roll_inertia_kgm2", "roll", veh.track_width_m, "the track width T", PLAUSIBLE_ROLL_GYRATION_PER_TRACK,
+         "the bundled cars 0.35, 0.37"),
+        ("yaw_inertia_kgm2", "yaw", math.sqrt(veh.cg_to_front_axle_m * veh.cg_to_rear_axle_m), "sqrt(lv lh)",
+         PLAUSIBLE_YAW_GYRATION_PER_AXLES, "the bundled cars 0.77, 0.84"),
+    )
+    for key, what, length, length_name, (lo, hi), typical in checks:
+        j = getattr(veh, key)
+        r = math.sqrt(j / m)
+        ratio = r / length
+        if lo <= ratio <= hi:
+            continue
+        # A unit slip scales J by 1000 (t m^2, or g m^2), so r by 31.6: the hint is the value in range.
+        hint = ""
+        for f, unit in ((1000.0, "t m^2"), (0.001, "g m^2")):
+            if lo <= ratio * math.sqrt(f) <= hi:
+                hint = f"; if this is {unit}, write {_round_hint(j * f)}"
+        add(f"vehicle.{key}", f"{_fmt(j)} kg m^2 gives a {what} radius of gyration sqrt(J / m) = {r:.3g} m, "
+                              f"{ratio:.3g} x {length_name} ({length:.3g} m), outside the plausible {_fmt(lo)} .. "
+                              f"{_fmt(hi)} ({typical}){hint}")
+
+
+def _plausible_roll(spec: Spec, add) -> None:
+    veh = spec.vehicle
+    u = spec.uncertainty
+    mg = veh.mass_kg * veh.gravity_mps2
+    hs, ks, cs = (axis_values(u.cg_height_m), axis_values(u.roll_stiffness_nm_per_rad),
+                  axis_values(u.roll_damping_nms_per_rad))
+    k_is_list = not isinstance(u.roll_stiffness_nm_per_rad, AxisRange)
+    # The stiffest k against the highest m g h: too stiff everywhere on the grid is one warning.
+    top = PLAUSIBLE_ROLL_STIFFNESS_PER_MGH_MAX
+    stiff = [(i, k) for i, k in enumerate(ks) if k / (mg * hs[-1]) > top]
+    if stiff:
+        i, k = stiff[0]
+        path = f"uncertainty.roll_stiffness_nm_per_rad[{i}]" if k_is_list else "uncertainty.roll_stiffness_nm_per_rad"
+        also = f" (and {len(stiff) - 1} more value(s) of the axis)" if len(stiff) > 1 else ""
+        hint = (f"; if this is N mm/rad, write {_round_hint(k / 1000.0)}"
+                if _roll_stiffness_plausible(k / 1000.0, mg, hs) else "")
+        add(path, f"k={_fmt(k)}{also} is {k / (mg * hs[-1]):.4g} x m g h at the highest CG height (m g h = "
+                  f"{mg * hs[-1]:g} N m/rad): a roll gradient of {math.degrees(mg * hs[-1] / (k - mg * hs[-1])):.2g} "
+                  f"deg/g, stiffer than the plausible {_fmt(top)} x (a road car's 4 .. 7 deg/g: 9 .. 15 x){hint}")
+    # The damping ratio of the roll mode, c / (2 sqrt((k - m g h) Jxeq)), Jxeq = Jxx + m h^2 (eq. (2)).
+    def zeta(h: float, k: float, c: float) -> float:
+        crit = 2.0 * math.sqrt((k - mg * h) * (veh.roll_inertia_kgm2 + veh.mass_kg * h * h))
+        return c / crit if crit > 0 else math.inf  # (k > m g h holds; crit underflows only for absurd values)
+
+    lo, hi = PLAUSIBLE_ROLL_DAMPING_RATIO
+    c_is_list = not isinstance(u.roll_damping_nms_per_rad, AxisRange)
+    cmax, cmin = max(cs), min(c for c in cs if c > 0) if any(c > 0 for c in cs) else 0.0
+    if cmax > 0:
+        # The largest ratio the largest c reaches on the grid (softest margin, lightest inertia)...
+        z_top = max(zeta(h, k, cmax) for h in hs for k in ks)
+        # ...and the smallest the smallest non-zero c reaches.
+        z_low = min(zeta(h, k, cmin) for h in hs for k in ks)
+        if z_top < lo:
+            i = cs.index(cmax)
+            path = f"uncertainty.roll_damping_nms_per_rad[{i}]" if c_is_list else "uncertainty.roll_damping_nms_per_rad"
+            hint = f"; if this is kN m s/rad, write {_round_hint(cmax * 1000.0)}" if lo <= z_top * 1000.0 <= hi else ""
+            add(path, f"c={_fmt(cmax)} gives a roll damping ratio c / (2 sqrt((k - m g h) Jxeq)) of at most "
+                      f"{z_top:.2g} on the grid, below the plausible {_fmt(lo)} .. {_fmt(hi)} (cars 0.2 .. 0.8){hint}")
+        elif z_low > hi:
+            i = cs.index(cmin)
+            path = f"uncertainty.roll_damping_nms_per_rad[{i}]" if c_is_list else "uncertainty.roll_damping_nms_per_rad"
+            add(path, f"c={_fmt(cmin)} gives a roll damping ratio c / (2 sqrt((k - m g h) Jxeq)) of at least "
+                      f"{z_low:.3g} on the grid, above the plausible {_fmt(lo)} .. {_fmt(hi)} (cars 0.2 .. 0.8)")
+
+
+def _plausible_cornering(spec: Spec, add) -> None:
+    veh = spec.vehicle
+    mg = veh.mass_kg * veh.gravity_mps2
+    wheelbase = veh.cg_to_front_axle_m + veh.cg_to_rear_axle_m
+    lo, hi = PLAUSIBLE_CORNERING_PER_AXLE_LOAD
+    for key, axle, load in (("cornering_stiffness_front_n_per_rad", "front", mg * veh.cg_to_rear_axle_m / wheelbase),
+                            ("cornering_stiffness_rear_n_per_rad", "rear", mg * veh.cg_to_front_axle_m / wheelbase)):
+        cs = getattr(veh, key)
+        ratio = cs / load
+        if lo <= ratio <= hi:
+            continue
+        hint = f"; if this is kN/rad, write {_round_hint(cs * 1000.0)}" if lo <= ratio * 1000.0 <= hi else ""
+        add(f"vehicle.{key}", f"{_fmt(cs)} N/rad is {ratio:.3g} per rad of the {axle} axle's static load "
+                              f"m g l / L = {load:.0f} N, outside the plausible {_fmt(lo)} .. {_fmt(hi)} "
+                              f"(tyres 5 .. 30; this is the whole axle's stiffness){hint}")
 
 
 # --------------------------------------------------------------------------- estimator
@@ -522,6 +788,12 @@ def _check_float_range(spec: Spec, add) -> None:
 
 
 # --------------------------------------------------------------------------- design
+def _above_max_speed(v: float, vmax: float) -> str:
+    """A design speed above the envelope, with km/h beside m/s (and the km/h reading if it fits)."""
+    return (f"must be <= limits.max_speed_mps = {_fmt(vmax)} m/s ({kmh(vmax)} km/h), got {_fmt(v)} m/s "
+            f"({kmh(v)} km/h){speed_hint(v, vmax, v_min_mps=vmax / 2.0)}")
+
+
 def _check_design(spec: Spec, add) -> None:
     vmax = spec.limits.max_speed_mps
     design = spec.design
@@ -539,13 +811,13 @@ def _check_design(spec: Spec, add) -> None:
             add(f"design.maneuvers[{i}]", f"unknown maneuver {name!r}{hint}{where}")
         for i, v in enumerate(design.speeds_mps):
             if v > vmax:
-                add(f"design.speeds_mps[{i}]", f"must be <= limits.max_speed_mps = {_fmt(vmax)}, got {_fmt(v)}")
+                add(f"design.speeds_mps[{i}]", _above_max_speed(v, vmax))
             elif not v > spec_mod.MIN_SPEED_MPS:
                 add(f"design.speeds_mps[{i}]", f"must exceed {_fmt(spec_mod.MIN_SPEED_MPS)} m/s (the single-track "
                                                f"model (3) is singular at standstill), got {_fmt(v)}")
     for i, v in enumerate(spec.sliding_mode.speeds_mps):
         if v > vmax:
-            add(f"sliding_mode.speeds_mps[{i}]", f"must be <= limits.max_speed_mps = {_fmt(vmax)}, got {_fmt(v)}")
+            add(f"sliding_mode.speeds_mps[{i}]", _above_max_speed(v, vmax))
         elif not v > spec_mod.MIN_SPEED_MPS:
             add(f"sliding_mode.speeds_mps[{i}]", f"must exceed {_fmt(spec_mod.MIN_SPEED_MPS)} m/s (the single-track "
                                                  f"model (3) is singular at standstill), got {_fmt(v)}")

@@ -104,12 +104,17 @@ class LoadedSpec:
     lines : Mapping[str, int]
         Dotted key path (``vehicle.mass_kg``, ``design.maneuvers[0]``, ``maneuvers.step.type``)
         -> 1-based line of the key (of the item, for sequence items). Read-only.
+    warnings : tuple of Problem
+        Valid but implausible values, most often a unit mistake (``checks.plausibility_warnings``:
+        a 2.2 kg car, 5 N m s/rad of roll damping), located like errors; the CLI prints them as
+        ``warning: FILE:LINE: KEY: ...``. Empty for the bundled specs.
     """
 
     spec: Spec
     source_name: str
     sha256: str
     lines: Mapping[str, int]
+    warnings: tuple[Problem, ...] = ()
 
 
 # --------------------------------------------------------------------------- public API
@@ -473,7 +478,9 @@ def _load_bytes(data: bytes, source: str) -> LoadedSpec:
                                             file=r.file, key_path=r.key_path)
     if problems:
         raise SpecError(problems)
-    return LoadedSpec(spec=spec, source_name=source, sha256=sha256, lines=types.MappingProxyType(lines))
+    warnings = tuple(dataclasses.replace(p, file=source) for p in checks.plausibility_warnings(spec, lines))
+    return LoadedSpec(spec=spec, source_name=source, sha256=sha256, lines=types.MappingProxyType(lines),
+                      warnings=warnings)
 
 
 def _decode(data: bytes, source: str) -> str:
@@ -1188,7 +1195,13 @@ _TYPE_NAMES = {
 def _message(kind: str, raw: tuple, segs: list, value: object, ctx: Mapping, fallback: str) -> str:
     if kind in _BOUNDS:
         op, key = _BOUNDS[kind]
-        return f"must be {op} {_num(ctx.get(key))}, got {_show(value)}"
+        name = next((s for s in reversed(segs) if isinstance(s, str)), "")
+        bound = ctx.get(key)
+        if name.endswith("_mps") and op in ("<", "<=") and isinstance(value, (int, float)) \
+                and isinstance(bound, (int, float)) and abs(value) < 1e300:  # a speed above its cap: km/h too
+            return (f"must be {op} {_num(bound)} m/s ({checks.kmh(bound)} km/h), got {_show(value)} m/s "
+                    f"({checks.kmh(value)} km/h){checks.speed_hint(value, bound)}")
+        return f"must be {op} {_num(bound)}, got {_show(value)}"
     if kind == "finite_number":
         return f"must be finite, got {_show(value)}"
     if kind == "missing":
