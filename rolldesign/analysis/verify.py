@@ -71,7 +71,7 @@ import shlex
 import sys
 import threading
 from pathlib import Path
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -88,7 +88,7 @@ from rolldesign.sim.kernel import (_PACKED, MIN_SPEED_MPS, Batch, LoopSettings, 
 from rolldesign.spec.schema import Verify, recorded_csv_text
 
 __all__ = ["Attempt", "StartSpread", "ExactTrace", "VerifyCase", "VerifyResult", "CaseDone", "run_verify",
-           "verify_json", "verify_files", "worst_input_files", "worst_input_name", "summary_table", "lever_text",
+           "verify_json", "verify_files", "case_keys", "merge_results", "run_cases", "worst_input_files", "worst_input_name", "summary_table", "lever_text",
            "CONTROLLED", "SAME_OPTIMUM"]
 
 # Controllers whose violation makes `verify` fail (the uncontrolled car is the reference).
@@ -883,53 +883,37 @@ def _spread(attempts) -> StartSpread:
                        median=float(np.median(vals)), worst=float(np.min(vals)), distinct_optima=optima)
 
 
-def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | None = None,
-               on_case: Callable[[int, int, CaseDone | None], None] | None = None,
-               nlp: str = "auto") -> VerifyResult:
-    """Search the worst steering input against every controller of ``spec.verify.controllers``, at
-    every grid point and speed (``verify.speeds_mps``, default the design speeds).
+@dataclass(frozen=True)
+class _Run:
+    """What every case of a run shares, resolved once (``_prepare``): the settings, the exact
+    loop, the plants, the design set, every case's key and gain, and the warnings about the
+    design set (which come first in a result's warnings, before the per-case ones)."""
 
-    Parameters
-    ----------
-    design : Design
-        A design with gains (a spec with a ``design`` section). Settings: ``design.spec.verify``.
-    progress : callable ``(done, total, what)`` or None
-        Called after the global search and after each case (for a progress bar); the core never
-        prints.
-    on_case : callable ``(done, cases, case)`` or None
-        Called once before any search with ``(0, cases, None)`` (``cases``: how many cases the run
-        has), then after each case with ``(n, cases, CaseDone)``, n = 1 .. cases (for a log line
-        per case).
-    nlp : {"auto", "compiled", "interpreted"}
-        How the IPOPT refinement builds and evaluates its NLP. ``auto`` (the default) and
-        ``compiled``: one NLP per law for every grid point (the plant a parameter), JIT-compiled
-        with the C compiler (`c_compiler`; a few seconds per law and process, then some 3 x
-        faster per IPOPT iteration); without a compiler (or when compiling fails) ``auto`` lets
-        casadi's virtual machine evaluate that same NLP, to the same bits, more slowly, and
-        ``compiled`` is an error. ``interpreted``: each grid point's own NLP with its plant as
-        constants, in the virtual machine (verify as it was before the shared form: the
-        benchmark's baseline; its derivatives round differently, so its peaks differ in the last
-        digits, or where IPOPT's path forks, in its local optimum).
+    vs: Verify
+    speeds: tuple[float, ...]
+    ratio: float
+    roll_ltr: bool
+    ltr_on: float | None
+    thr: float
+    umax: float
+    duration: float
+    su: _Setup
+    plants: PlantTable
+    inputs: SteeringInputs
+    rows_meta: list
+    rate_degps: np.ndarray
+    keys: list  # (grid position, speed m/s, controller) in grid, speed, controller order
+    gains: list
+    warnings: tuple[str, ...]
 
-    Returns
-    -------
-    VerifyResult
 
-    Raises
-    ------
-    SpecError
-        The spec has no ``design`` section (no gains to attack), or a verify speed is out of range.
-    """
+def _prepare(design: Design, nlp: str) -> _Run:
     spec = design.spec
     if design.gains is None or spec.design is None:
         raise SpecError("verify: the spec has no `design` section, so there are no gains to attack; add one "
                         "(docs/spec.md) or use `rolldesign validate`")
     if nlp not in ("auto", "compiled", "interpreted"):
         raise ValueError(f"nlp must be 'auto', 'compiled' or 'interpreted', not {nlp!r}")
-    compiler = None if nlp == "interpreted" else c_compiler()
-    if nlp == "compiled" and compiler is None:
-        raise RolldesignError("verify: no C compiler (cc or gcc) on PATH to compile the NLP with; install one "
-                              "or let verify interpret it")
     vs, d, veh, lim = spec.verify, spec.design, design.vehicle, spec.limits
     if "controllers" not in vs.model_fields_set and design.sliding is not None and "sliding" not in vs.controllers:
         # Not set in the spec and the spec has a sliding-mode design: attack it too (one more NLP per
@@ -971,17 +955,113 @@ def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | No
         raise SpecError((Problem("`sliding` needs the sliding-mode design: set sliding_mode.enabled: true "
                                  "(docs/sliding_mode.md)", path="verify.controllers"),))
     keys = [(i, float(v), c) for i in range(len(points)) for v in speeds for c in vs.controllers]
-    if on_case is not None:
-        on_case(0, len(keys), None)
     gains = [_gain_of(design, c, i) for i, _, c in keys]
-    worst: list[_DesignWorst | None] = [None] * len(keys)
-    gain_keys = [j for j, k in enumerate(keys) if k[2] != "sliding"]
+    if "global" in vs.starts and "sliding" in vs.controllers:
+        warnings.append("the global search does not cover `sliding` (the batched simulator has no sliding-mode law): "
+                        "its starts are " + (", ".join(k for k in vs.starts if k != "global") or "l1"))
+    return _Run(vs=vs, speeds=speeds, ratio=ratio, roll_ltr=roll_ltr, ltr_on=ltr_on, thr=thr, umax=umax,
+                duration=duration, su=su, plants=plants, inputs=inputs, rows_meta=rows_meta, rate_degps=rate_degps,
+                keys=keys, gains=gains, warnings=tuple(warnings))
+
+
+def case_keys(design: Design) -> tuple[tuple[int, float, str], ...]:
+    """The cases of ``run_verify(design)`` in its order: ``(grid index, speed m/s, controller)``
+    (grid order, then ``verify.speeds_mps``, then ``verify.controllers``, ``sliding`` added as
+    ``run_verify`` adds it); ``only=`` takes positions in this tuple."""
+    pr = _prepare(design, "interpreted")
+    return tuple((design.points[i].index, v, c) for i, v, c in pr.keys)
+
+
+def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | None = None,
+               on_case: Callable[[int, int, CaseDone | None], None] | None = None,
+               nlp: str = "auto", only: Sequence[int] | None = None) -> VerifyResult:
+    """Search the worst steering input against every controller of ``spec.verify.controllers``, at
+    every grid point and speed (``verify.speeds_mps``, default the design speeds).
+
+    Parameters
+    ----------
+    design : Design
+        A design with gains (a spec with a ``design`` section). Settings: ``design.spec.verify``.
+    progress : callable ``(done, total, what)`` or None
+        Called after the global search and after each case (for a progress bar); the core never
+        prints.
+    on_case : callable ``(done, cases, case)`` or None
+        Called once before any search with ``(0, cases, None)`` (``cases``: how many cases the run
+        has), then after each case with ``(n, cases, CaseDone)``, n = 1 .. cases (for a log line
+        per case).
+    nlp : {"auto", "compiled", "interpreted"}
+        How the IPOPT refinement builds and evaluates its NLP. ``auto`` (the default) and
+        ``compiled``: one NLP per law for every grid point (the plant a parameter), JIT-compiled
+        with the C compiler (`c_compiler`; a few seconds per law and process, then some 3 x
+        faster per IPOPT iteration); without a compiler (or when compiling fails) ``auto`` lets
+        casadi's virtual machine evaluate that same NLP, to the same bits, more slowly, and
+        ``compiled`` is an error. ``interpreted``: each grid point's own NLP with its plant as
+        constants, in the virtual machine (verify as it was before the shared form: the
+        benchmark's baseline; its derivatives round differently, so its peaks differ in the last
+        digits, or where IPOPT's path forks, in its local optimum).
+    only : sequence of int or None
+        Run only these cases: positions in the full case order (`case_keys`: grid point, then
+        speed, then controller). Every case's result is the one the full run gives it (its seed
+        derives from the design fingerprint and the case, `adversary.case_seed`, and no other
+        case enters its search), so results of disjoint subsets merge (`merge_results`) into
+        the full run's result. None (the default): every case.
+
+    Returns
+    -------
+    VerifyResult
+        Of the cases run, in case order.
+
+    Raises
+    ------
+    SpecError
+        The spec has no ``design`` section (no gains to attack), or a verify speed is out of range.
+    """
+    return _finish(design, *_search(design, progress=progress, on_case=on_case, nlp=nlp, only=only))
+
+
+def run_cases(design: Design, only: Sequence[int], *, nlp: str = "auto") -> VerifyResult:
+    """The cases ``only`` of ``design`` as ``run_verify(design, only=only)`` finds them, without what a
+    run computes over all of its cases together: no lever (None), an empty trace, 0 s near the
+    threshold. For the workers of a distributed run (``rolldesign.analysis.fleet``): `merge_results`
+    computes those over every case, so a worker does not trace and bisect what the merge traces
+    and bisects again (the numpy trace alone is some 1.8 s per call, whatever its batch size).
+    Not a result to report on its own."""
+    pr, sel, found, _, warnings = _search(design, progress=None, on_case=None, nlp=nlp, only=only)
+    return _finish(design, pr, sel, found, {}, warnings, whole=False)
+
+
+def _search(design: Design, *, progress, on_case, nlp: str, only: Sequence[int] | None):
+    """The cases of ``run_verify`` (its body up to `_finish`): ``(run, case positions, found, sliding
+    runs, warnings)``."""
+    pr = _prepare(design, nlp)
+    compiler = None if nlp == "interpreted" else c_compiler()
+    if nlp == "compiled" and compiler is None:
+        raise RolldesignError("verify: no C compiler (cc or gcc) on PATH to compile the NLP with; install one "
+                              "or let verify interpret it")
+    spec = design.spec
+    vs, d, veh = pr.vs, spec.design, design.vehicle
+    su, plants, inputs, keys, gains = pr.su, pr.plants, pr.inputs, pr.keys, pr.gains
+    thr, ltr_on, umax, roll_ltr, duration = pr.thr, pr.ltr_on, pr.umax, pr.roll_ltr, pr.duration
+    rows_meta, rate_degps = pr.rows_meta, pr.rate_degps
+    points = design.points
+    warnings = list(pr.warnings)
+    if only is None:
+        sel = list(range(len(keys)))
+    else:
+        sel = sorted({int(j) for j in only})
+        if len(sel) != len(only) or (sel and not 0 <= sel[0] <= sel[-1] < len(keys)):
+            raise ValueError(f"only: distinct case positions in 0 .. {len(keys) - 1}, not {list(only)!r}")
+    if on_case is not None:
+        on_case(0, len(sel), None)
+    worst: dict[int, _DesignWorst] = {}
+    gain_keys = [j for j in sel if keys[j][2] != "sliding"]
     if gain_keys:
         for j, w in zip(gain_keys, _design_set_worst(plants, inputs, [keys[j] for j in gain_keys],
                                                      [gains[j] for j in gain_keys], su.exact)):
             worst[j] = w
     th_design = np.arange(inputs.road_wheel_rad.shape[1]) * (0.5 * inputs.time_step_s)
-    for j, (i, v, ctrl) in enumerate(keys):
+    for j in sel:
+        i, v, ctrl = keys[j]
         if ctrl == "sliding":  # the design set under the exact sliding law (closedloop), the worst of it
             runs = [_sliding_peak(_sliding_run(design, i, v, _knot_steering(th_design, row), su, su.n_eval))
                     for row in inputs.road_wheel_rad]
@@ -990,7 +1070,8 @@ def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | No
 
     laws: dict[int, _SlidingLaw] = {}
     loops = {}
-    for j, ((i, v, ctrl), gain) in enumerate(zip(keys, gains)):
+    for j in sel:
+        (i, v, ctrl), gain = keys[j], gains[j]
         if ctrl == "sliding":
             if i not in laws:
                 laws[i] = _SlidingLaw.of(design.sliding, i)
@@ -1003,7 +1084,7 @@ def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | No
     space = adversary.SearchSpace(t_nodes=su.t_nodes, delta_max=su.delta_max, rate_max=su.rate_max,
                                   time_step_s=su.dt, n_steps=su.n_eval, loop=su.exact)
     searched: dict[int, adversary.SearchResult] = {}
-    total = len(keys) + (1 if "global" in vs.starts and gain_keys else 0)
+    total = len(sel) + (1 if "global" in vs.starts and gain_keys else 0)
     base = seed_base(design)  # (the design fingerprint: every case's seed derives from it)
     if "global" in vs.starts and gain_keys:
         sc = vs.search
@@ -1020,15 +1101,13 @@ def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | No
         searched = dict(zip(gain_keys, res))
         if progress is not None:
             progress(1, total, "global search")
-    if "global" in vs.starts and "sliding" in vs.controllers:
-        warnings.append("the global search does not cover `sliding` (the batched simulator has no sliding-mode law): "
-                        "its starts are " + (", ".join(k for k in vs.starts if k != "global") or "l1"))
 
     ocps: dict[tuple[int, bool], _Ocp] = {}
     if nlp == "auto" and compiler is not None:
         # Compiling pays for a long refinement only (some 10 s per law and process against ~7 ms
         # per interval and solve saved): a short one runs the same shared NLP in the virtual
-        # machine, to the same bits.
+        # machine, to the same bits. (Decided on every case of the design, not on ``only``: a
+        # subset compiles as the full run does.)
         per_case = len(vs.starts) if vs.refine == "all" else (1 if vs.refine == "best" else 0)
         solves = sum(per_case * (len(su.smooth_widths) if c != "none" and g != 0.0 and (thr > 0.0 or roll_ltr) else 1)
                      for (_, _, c), g in zip(keys, gains) if c != "sliding")
@@ -1036,7 +1115,8 @@ def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | No
             compiler = None
     found = []
     sliding_runs: dict[int, object] = {}
-    for j, ((i, v, ctrl), gain) in enumerate(zip(keys, gains)):
+    for pos, j in enumerate(sel):
+        (i, v, ctrl), gain = keys[j], gains[j]
         pt = points[i]
         where = f"{pt.label}, {v:g} m/s, {ctrl}"
         is_sm = ctrl == "sliding"
@@ -1056,7 +1136,7 @@ def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | No
                 except RuntimeError as exc:  # casadi: the compiler failed; the virtual machine computes the same
                     if nlp != "auto" or compiler is None:
                         raise
-                    warnings.append(f"verify: compiling the NLP with {compiler} failed "
+                    warnings.append(f"{_COMPILE_FAILED} {compiler} failed "
                                     f"({str(exc).splitlines()[0][:160]}); casadi's virtual machine evaluates it "
                                     "(the same numbers, some 3 x slower)")
                     compiler = None
@@ -1111,7 +1191,7 @@ def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | No
                     break
         best = int(np.argmax(peaks))
         if is_sm:
-            sliding_runs[j] = runs[best]
+            sliding_runs[pos] = runs[best]
         attempts = tuple(Attempt(start=c[0], smoothing_mps2=c[1], status=c[2], iterations=c[3],
                                  smoothed_peak_ltr=float(c[4]), peak_ltr=float(p)) for c, p in zip(cands, peaks))
         solves = [a for a in attempts if a.status != "start"]
@@ -1139,23 +1219,43 @@ def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | No
             l1_bound=float(l1), attempts=attempts, spread=_spread(attempts), search=searched.get(j),
             t_s=su.t_nodes.copy(), delta_rad=bc[5].copy()))
         if progress is not None:
-            progress(j + 1 + total - len(keys), total, where)
+            progress(pos + 1 + total - len(sel), total, where)
         if on_case is not None:
-            on_case(j + 1, len(keys), CaseDone(point=pt, speed_mps=v, controller=ctrl, gain=gain,
-                                               peak_ltr=float(peaks[best]),
-                                               breaks_limit=bool(peaks[best] > su.exact.ltr_limit)))
+            on_case(pos + 1, len(sel), CaseDone(point=pt, speed_mps=v, controller=ctrl, gain=gain,
+                                                peak_ltr=float(peaks[best]),
+                                                breaks_limit=bool(peaks[best] > su.exact.ltr_limit)))
+    return pr, sel, found, sliding_runs, warnings
 
+
+# The start of the warning a failed NLP compile gives (once per run; `merge_results` keeps one).
+_COMPILE_FAILED = "verify: compiling the NLP with"
+
+
+def _finish(design: Design, pr: _Run, sel: list[int], found: list[dict], sliding_runs: dict, warnings: list[str],
+            *, whole: bool = True) -> VerifyResult:
+    """The parts of a run over all of its cases together: the levers of the breaking controlled
+    gain laws (bisected in one batch), the exact traces of every worst input (one batched run, up
+    to the latest peak of the run + 1 s), the time near the threshold, the result. ``found[r]``
+    is the case ``pr.keys[sel[r]]``; ``sliding_runs[r]`` the exact run of a sliding case's worst
+    input. ``whole=False`` (`run_cases`): none of these (no lever, empty traces)."""
+    spec, d, veh, lim = design.spec, design.spec.design, design.vehicle, design.spec.limits
+    su, plants, keys, gains, thr, duration = pr.su, pr.plants, pr.keys, pr.gains, pr.thr, pr.duration
+    points = design.points
+    space = adversary.SearchSpace(t_nodes=su.t_nodes, delta_max=su.delta_max, rate_max=su.rate_max,
+                                  time_step_s=su.dt, n_steps=su.n_eval, loop=su.exact)
     # The lever of every breaking controlled gain law: bisect its gain on its worst input.
-    lever_js = [j for j, f in enumerate(found) if f["breaks_limit"] and f["controller"] in ("proportional", "robust")]
+    lever_rs = [r for r, f in enumerate(found) if f["breaks_limit"] and f["controller"] in ("proportional", "robust")
+                and whole]
     lever_of: dict[int, adversary.Lever] = {}
-    if lever_js:
+    if lever_rs:
         lv = adversary.levers(
-            plants, [adversary.SearchCase(plant=keys[j][0], speed_mps=keys[j][1], gain=gains[j],
-                                          model=single_track(veh, points[keys[j][0]].params, keys[j][1]), seed=0)
-                     for j in lever_js],
-            [found[j]["delta_rad"] for j in lever_js], space=space, gain_max=float(d.bisection.gain_max),
+            plants, [adversary.SearchCase(plant=keys[sel[r]][0], speed_mps=keys[sel[r]][1], gain=gains[sel[r]],
+                                          model=single_track(veh, points[keys[sel[r]][0]].params, keys[sel[r]][1]),
+                                          seed=0)
+                     for r in lever_rs],
+            [found[r]["delta_rad"] for r in lever_rs], space=space, gain_max=float(d.bisection.gain_max),
             tolerance=float(d.bisection.tolerance))
-        lever_of = dict(zip(lever_js, lv))
+        lever_of = dict(zip(lever_rs, lv))
 
     # Exact traces of every worst input: one batched numpy run (the same RK4 as the peaks) for the
     # gain laws; the sliding law's run of its worst input (closedloop), cut to the same length.
@@ -1163,34 +1263,101 @@ def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | No
     t_end = min(duration, max(max(finite_t, default=0.0), su.horizon) + _TRACE_TAIL_S)
     n_tr = horizon_steps(t_end, su.dt)
     traces: dict[int, ExactTrace] = {}
-    if gain_keys:
-        ins = _steering_rows([found[j]["delta_rad"] for j in gain_keys], su.t_nodes, su.dt, n_tr)
-        tr = trace_reference(plants, ins, Batch(plant=np.array([keys[j][0] for j in gain_keys]),
-                                                steering=np.arange(len(gain_keys)),
-                                                speed_mps=np.array([keys[j][1] for j in gain_keys]),
-                                                gain=np.array([gains[j] for j in gain_keys])), settings=su.exact)
-        for r, j in enumerate(gain_keys):
-            traces[j] = ExactTrace(t_s=tr.t_s.copy(), delta_rad=tr.delta_rad[r].copy(), ltr=tr.ltr[r].copy(),
-                                   ay_mps2=tr.ay_mps2[r].copy(), u_n=tr.u_n[r].copy(), speed_mps=tr.speed_mps[r].copy())
-    for j, run in sliding_runs.items():
+    gain_rs = [r for r, f in enumerate(found) if f["controller"] != "sliding"]
+    if not whole:
+        e = np.zeros(0)
+        traces = {r: ExactTrace(t_s=e, delta_rad=e, ltr=e, ay_mps2=e, u_n=e, speed_mps=e) for r in range(len(found))}
+        gain_rs = []
+    if gain_rs:
+        ins = _steering_rows([found[r]["delta_rad"] for r in gain_rs], su.t_nodes, su.dt, n_tr)
+        tr = trace_reference(plants, ins, Batch(plant=np.array([keys[sel[r]][0] for r in gain_rs]),
+                                                steering=np.arange(len(gain_rs)),
+                                                speed_mps=np.array([keys[sel[r]][1] for r in gain_rs]),
+                                                gain=np.array([gains[sel[r]] for r in gain_rs])), settings=su.exact)
+        for k, r in enumerate(gain_rs):
+            traces[r] = ExactTrace(t_s=tr.t_s.copy(), delta_rad=tr.delta_rad[k].copy(), ltr=tr.ltr[k].copy(),
+                                   ay_mps2=tr.ay_mps2[k].copy(), u_n=tr.u_n[k].copy(), speed_mps=tr.speed_mps[k].copy())
+    for r, run in sliding_runs.items():
         if isinstance(run, str):  # the worst input's exact loop failed: an empty trace
             e = np.zeros(0)
-            traces[j] = ExactTrace(t_s=e, delta_rad=e, ltr=e, ay_mps2=e, u_n=e, speed_mps=e)
+            traces[r] = ExactTrace(t_s=e, delta_rad=e, ltr=e, ay_mps2=e, u_n=e, speed_mps=e)
         else:
             k = min(n_tr + 1, len(run.t))
-            traces[j] = ExactTrace(t_s=run.t[:k].copy(), delta_rad=run.delta[:k].copy(), ltr=run.ltr[:k].copy(),
+            traces[r] = ExactTrace(t_s=run.t[:k].copy(), delta_rad=run.delta[:k].copy(), ltr=run.ltr[:k].copy(),
                                    ay_mps2=run.a_y[:k].copy(), u_n=run.u[:k].copy(), speed_mps=run.v[:k].copy())
-    cases = tuple(VerifyCase(**f, trace=traces[j], lever=lever_of.get(j), near_threshold_s=(
+    cases = tuple(VerifyCase(**f, trace=traces[r], lever=lever_of.get(r), near_threshold_s=(
         0.0 if f["controller"] == "sliding" else
-        adversary.near_threshold_time(traces[j].ay_mps2, traces[j].t_s, f["t_peak_s"], thr)))
-        for j, f in enumerate(found))
+        adversary.near_threshold_time(traces[r].ay_mps2, traces[r].t_s, f["t_peak_s"], thr)))
+        for r, f in enumerate(found))
     return VerifyResult(
         spec_name=spec.name, source_file=design.source_file, spec_sha256=design.spec_sha256,
         ltr_limit=float(lim.ltr_limit), max_steering_wheel_angle_deg=float(lim.max_steering_wheel_angle_deg),
-        max_steering_wheel_rate_degps=float(lim.max_steering_wheel_rate_degps), steering_ratio=ratio,
-        speeds_mps=speeds, settings=vs, speed_dynamics=d.speed_dynamics, activation_threshold_mps2=thr,
-        max_brake_force_n=umax, evaluation_time_step_s=su.dt, evaluation_duration_s=float(su.n_eval * su.dt),
+        max_steering_wheel_rate_degps=float(lim.max_steering_wheel_rate_degps), steering_ratio=pr.ratio,
+        speeds_mps=pr.speeds, settings=pr.vs, speed_dynamics=d.speed_dynamics, activation_threshold_mps2=thr,
+        max_brake_force_n=pr.umax, evaluation_time_step_s=su.dt, evaluation_duration_s=float(su.n_eval * su.dt),
         cases=cases, warnings=tuple(warnings))
+
+
+_FOUND_FIELDS = tuple(f.name for f in dataclasses.fields(VerifyCase) if f.name not in ("trace", "lever",
+                                                                                          "near_threshold_s"))
+
+
+def merge_results(design: Design, parts: Sequence[VerifyResult]) -> VerifyResult:
+    """The result of ``run_verify(design)`` from results of disjoint subsets of its cases
+    (``run_verify(design, only=...)``, in any order) that together cover every case.
+
+    Each case is taken as its subset's run found it (a case's search does not depend on the
+    other cases); what a run computes over all of its cases together is computed again here,
+    over all of them, exactly as the full run does (`_finish`): the levers (one batched
+    bisection), the traces (one batched run, up to the latest peak of all cases + 1 s) and the
+    time near the threshold. Warnings: those about the design set once, then each case's in
+    case order (a failed NLP compile once, first). ``verify_json`` of the result is byte for byte
+    that of the full run.
+
+    Raises
+    ------
+    ValueError
+        A part of another design, a case twice, or a case missing.
+    """
+    pr = _prepare(design, "interpreted")
+    keys = pr.keys
+    pos_of = {(design.points[i].index, v, c): j for j, (i, v, c) in enumerate(keys)}
+    where_of = {f"{design.points[i].label}, {v:g} m/s, {c}": j for j, (i, v, c) in enumerate(keys)}
+    found: dict[int, dict] = {}
+    tagged: list[tuple[int, int, str]] = []  # (case position, order within its part, text)
+    g = len(pr.warnings)
+    for part in parts:
+        if (part.spec_sha256, part.spec_name) != (design.spec_sha256, design.spec.name) or \
+                tuple(part.warnings[:g]) != pr.warnings:
+            raise ValueError(f"merge_results: a part is not of the design of {design.spec.name}")
+        for c in part.cases:
+            j = pos_of.get((c.point.index, c.speed_mps, c.controller))
+            if j is None or j in found:
+                raise ValueError(f"merge_results: case {c.point.label}, {c.speed_mps:g} m/s, {c.controller} "
+                                 + ("twice" if j is not None else "is not a case of the design"))
+            found[j] = {name: getattr(c, name) for name in _FOUND_FIELDS}
+        for n, w in enumerate(part.warnings[g:]):
+            j = where_of.get(w.split(": ", 1)[0], -1)
+            tagged.append((j, n, w))
+    missing = [j for j in range(len(keys)) if j not in found]
+    if missing:
+        raise ValueError(f"merge_results: {len(missing)} case(s) missing, the first at position {missing[0]}")
+    sel = list(range(len(keys)))
+    su = pr.su
+    sliding_runs = {j: _sliding_run(design, keys[j][0], keys[j][1], _knot_steering(su.t_nodes, found[j]["delta_rad"]),
+                                    su, su.n_eval)
+                    for j in sel if keys[j][2] == "sliding"}
+    warnings = list(pr.warnings)
+    seen_front: set[str] = set()
+    # A case's warnings in its part's order; unattributed ones (a failed compile) once, first.
+    # (The sort is stable: within a case, the order its run gave.)
+    for j, _, w in sorted(tagged, key=lambda t: t[0]):
+        if j < 0:
+            if w in seen_front:
+                continue
+            seen_front.add(w)
+        warnings.append(w)
+    return _finish(design, pr, sel, [found[j] for j in sel], sliding_runs, warnings)
 
 
 # --------------------------------------------------------------------------- output
