@@ -35,6 +35,7 @@ def run(*args):
     return CliRunner().invoke(app, [str(a) for a in args])
 
 
+@pytest.mark.slow
 def test_harden_without_codesign_names_the_threshold(tmp_path):
     spec = small_spec(tmp_path)
     r = run("harden", spec, "--rounds", "3")
@@ -45,6 +46,7 @@ def test_harden_without_codesign_names_the_threshold(tmp_path):
     assert not list(tmp_path.glob("small_hardened.corpus-*"))
 
 
+@pytest.mark.slow
 def test_harden_with_threshold_codesign_converges_and_writes_a_spec_synth_designs(tmp_path):
     spec = small_spec(tmp_path)
     r = run("harden", spec, "--rounds", "8", "--threshold-step", "1.0")
@@ -135,6 +137,7 @@ def test_harden_refuses_a_bad_name(tmp_path, name):
     assert r.exit_code == 2 and "--name" in r.output
 
 
+@pytest.mark.slow
 def test_verify_attacks_the_law_the_design_runs(tmp_path):
     """A roll_ltr design is verified against roll_ltr (not the |a_y| threshold law): the design
     set's worst peak that verify re-simulates is the one the bisection reported."""
@@ -153,6 +156,7 @@ def test_verify_attacks_the_law_the_design_runs(tmp_path):
     assert design(lt.spec, source_name=lt.source_name).gains.entries[0].gain != entry.gain
 
 
+@pytest.mark.slow
 def test_design_margin_holds_the_design_set_below_the_limit(tmp_path):
     from rolldesign.design.compose import design
 
@@ -166,3 +170,17 @@ def test_design_margin_holds_the_design_set_below_the_limit(tmp_path):
     bad = small_spec(tmp_path / "m", extra={"design": {"ltr_margin": 0.5}})
     r = run("validate", bad)
     assert r.exit_code == 2 and "design.ltr_margin" in r.output
+
+
+def test_harden_names_a_saturated_brake_and_stops_at_an_exact_on_level(tmp_path):
+    """A brake limit no gain can get past: harden stops before verify with the on-level it reached
+    (the step's grid, not 0.6 - 6 x 0.1 = 2.8e-17), the remedies ranked by simulation and the
+    brake limit as what binds; nothing is written."""
+    spec = small_spec(tmp_path, extra={"controller": {"activation": {"law": "roll_ltr", "on_level": 0.6},
+                                                        "max_brake_force_n": 3000.0}})
+    r = run("harden", spec, "--rounds", "2", "--threshold-step", "0.2")
+    assert r.exit_code == 3, r.output
+    out = " ".join(r.output.split())
+    assert "controller.activation.on_level = 0.2." in out and "e-1" not in out
+    assert "Ranked by simulation" in out and "controller.max_brake_force_n = 3000 N" in out
+    assert not list(tmp_path.glob("small_hardened*"))

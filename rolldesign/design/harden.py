@@ -178,6 +178,25 @@ def _status(thr: float, shipped: float, infeasible_at: set[float]) -> str:
     return "verify broke it"
 
 
+def _remedy_text(spec: Spec, d: Design) -> str:
+    """What to change where no gain holds the corpus: the best-ranked remedy of each infeasible
+    point (`gains.GainEntry.remedies`, simulated on the point's design set) and the brake limit
+    when one is set (a saturated brake is what no gain can raise)."""
+    tips = []
+    for e in d.gains.entries:
+        if not e.feasible and e.remedies:
+            best = e.remedies[0]
+            tips.append(f"{e.point.label}: {best.change} reaches peak {best.peak_ltr:.4f} ({best.verdict})")
+    text = "Ranked by simulation: " + "; ".join(tips) + "." if tips else ""
+    umax = spec.controller.max_brake_force_n
+    if umax is not None:
+        text += (f" The brake saturates at controller.max_brake_force_n = {umax:g} N: raise it if the brakes and "
+                 "tyres can give more, or lower limits.max_speed_mps or the steering limits the guarantee covers.")
+    else:
+        text += " To change: raise design.bisection.gain_max."
+    return text.strip()
+
+
 def _design_round(spec: Spec, *, maneuvers: dict, threshold: float, margin: float | None,
                   source_name: str) -> tuple[Design, list[str]]:
     """The design of the round in the hardened spec's own form (so that the verify of the round that
@@ -255,10 +274,11 @@ def harden(spec: Spec, *, source_name: str, rounds: int, corpus_dir: str, thresh
                     f"the corpus at {', '.join(infeasible)} with the activation threshold {key} = "
                     f"{threshold:g}{unit}. To change: run harden with --threshold-step (co-design the threshold), "
                     "raise gain_max, or use an activation law that rides no threshold (controller.activation)"))
-            lower = max(0.0, threshold - threshold_step)
+            # Rounded to the step's grid: 0.6 - 6 x 0.1 is 2.8e-17 in floating point, not 0.
+            lower = max(0.0, round(threshold - threshold_step, 12))
             if spec.controller.activation.law == "roll_ltr" and lower <= 0.0:
                 raise DesignError("harden", f"round {r}: no gain holds the corpus at {', '.join(infeasible)} even "
-                                            f"with {key} = {threshold:g}; raise design.bisection.gain_max")
+                                            f"with {key} = {threshold:g}. {_remedy_text(spec, d)}")
             threshold = lower
             lowered = True
             d, infeasible = _design_round(spec, maneuvers=added, threshold=threshold, margin=margin,
