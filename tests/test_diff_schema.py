@@ -94,9 +94,10 @@ def test_init_template_names_the_schema_file_in_its_modeline():
 
 
 # --------------------------------------------------------------------------- diff
-def test_diff_of_a_spec_with_itself_shows_no_changes(tmp_path):
+def test_diff_of_a_spec_with_itself_shows_no_changes(tmp_path, monkeypatch):
     p = small_spec(tmp_path)
-    r = run("diff", p, p)
+    monkeypatch.chdir(tmp_path)  # short relative paths: the line widths below do not depend on tmp_path's
+    r = run("diff", p.name, p.name)
     assert r.exit_code == 0, r.output
     assert "no changes: the same gain, peak |LTR| and margin at all 2 grid point(s)" in r.output
     assert "h=0.5" in r.output and "h=0.85" in r.output

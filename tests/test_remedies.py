@@ -6,6 +6,7 @@ One message (one `error: FILE:` prefix) per failing point. Small specs (1-2 CG h
 from __future__ import annotations
 
 import math
+from pathlib import Path
 import re
 
 import numpy as np
@@ -168,16 +169,19 @@ def test_after_ten_failing_points_the_rest_are_counted():
                                         "design.bisection.gain_max = 100 holds")
 
 
-def test_emit_prints_each_points_remedies_as_warnings_and_keeps_them_in_the_json(tmp_path):
+def test_emit_prints_each_points_remedies_as_warnings_and_keeps_them_in_the_json(tmp_path, monkeypatch):
     import json
 
-    p = tmp_path / "car.yaml"
+    # Relative paths from tmp_path: the wrapped lines' widths must not depend on where tmp_path is
+    # (pytest-xdist's are longer).
+    monkeypatch.chdir(tmp_path)
+    p = Path("car.yaml")
     doc = _merge(spec_dict("mmst_table2"), _merge(FAST, {"uncertainty": {"cg_height_m": [0.5, 0.85]},
                                                          "design": {"bisection": {"gain_max": 800.0},
                                                                     "on_infeasible": "emit"}}))
     del doc["maneuvers"]["elk"]
     p.write_text(yaml.safe_dump(doc, sort_keys=False))
-    r = runner.invoke(app, ["synth", str(p), "--out", str(tmp_path / "gen")])
+    r = runner.invoke(app, ["synth", str(p), "--out", "gen"])
     assert r.exit_code == 0, r.output
     err = r.stderr.splitlines()
     (i,) = [k for k, line in enumerate(err) if line.startswith(f"warning: {p}: no gain up to")]
@@ -185,7 +189,7 @@ def test_emit_prints_each_points_remedies_as_warnings_and_keeps_them_in_the_json
     assert head.startswith(" no gain up to design.bisection.gain_max = 800 N/(m/s^2) keeps the simulated peak "
                            "|LTR_d| <= 1 at h=0.85 k=36000 c=5000:")
     assert any(line.startswith("    1. raise design.bisection.gain_max to 3200: peak ") for line in err[i:])
-    assert all(len(line) <= 100 for line in err if not line.startswith("warning:"))  # (those name the tmp path)
+    assert all(len(line) <= 100 for line in err if not line.startswith("warning:"))
     warnings = json.loads((tmp_path / "gen" / "mmst_table2" / "mmst_table2.json").read_text())["gains"]["warnings"]
     (w,) = [w for w in warnings if w.startswith("no gain up to")]
     assert "\n    1. raise design.bisection.gain_max to 3200: peak " in w
