@@ -202,17 +202,25 @@ def _raise_first(values) -> None:
             raise err
 
 
+def _lost(where: Where, exc: Exception) -> ClusterError:
+    return ClusterError(f"lost {where.text} during the run ({type(exc).__name__}: {clip(str(exc))}); "
+                        "nothing was written")
+
+
+def _gather(client, futs, where: Where):
+    """``client.gather(futs)``; the cluster's own failures (a lost scheduler) as ClusterError."""
+    try:
+        return client.gather(futs)
+    except Exception as exc:  # noqa: BLE001 - the cluster's own failures
+        raise _lost(where, exc) from None
+
+
 def design_fleet(items: Sequence[ToDesign], where: Where) -> list[Design]:
     """The design of every spec, one task per spec on ``where`` (``synth --workers``): the same
     designs as in one process, in order. Raises the first failing spec's error (in order,
     ``.design_index`` set), or ClusterError."""
     with _Session(where) as client:
-        futs = _submit_designs(client, items)
-        try:
-            got = client.gather(futs)
-        except Exception as exc:  # noqa: BLE001 - the cluster's own failures
-            raise ClusterError(f"lost {where.text} during the run ({type(exc).__name__}: {clip(str(exc))}); "
-                               "nothing was written") from None
+        got = _gather(client, _submit_designs(client, items), where)
     _raise_first(got)
     return list(got)
 
@@ -317,11 +325,7 @@ def verify_fleet(designs: Sequence[Design | ToDesign], where: Where, *, nlp: str
 
         helds = _submit_designs(client, designs)
         if on_workers:
-            try:
-                designs = client.gather(helds)
-            except Exception as exc:  # noqa: BLE001 - the cluster's own failures
-                raise ClusterError(f"lost {where.text} during the run ({type(exc).__name__}: {clip(str(exc))}); "
-                                   "nothing was written") from None
+            designs = _gather(client, helds, where)
             _raise_first(designs)
             keys = keys_of(designs)
         if on_case is not None:
@@ -377,8 +381,7 @@ def verify_fleet(designs: Sequence[Design | ToDesign], where: Where, *, nlp: str
                                             "(out of memory?)")
                 err.design_index = k
                 raise err from None
-            raise ClusterError(f"lost {where.text} during the run ({type(exc).__name__}: {clip(str(exc))}); "
-                               "nothing was written") from None
+            raise _lost(where, exc) from None
 
 
 def _nothing(i: int) -> int:
