@@ -647,11 +647,11 @@ rd_status rd_sliding_command(const rd_sliding_config *sc, unsigned int model, rd
             /* Finite but huge states can overflow the law (s or u_eq to +-inf, then inf - inf):
                such a command is refused like a non-finite input, the output stays 0. */
             rd_real_t u = rd_sliding_law_(sc, model, speed_mps, x);
-            if (rd_finite(u)) {
+            if (!rd_finite(u)) {
+                s = RD_ERR_INPUT;
+            } else {
                 *brake_force_n = u;
                 s = RD_OK;
-            } else {
-                s = RD_ERR_INPUT;
             }
         }
     }
