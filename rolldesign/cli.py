@@ -809,6 +809,47 @@ def _duration_text(seconds: float) -> str:
     return f"{s} s" if s < 60 else f"{s // 60} min {s % 60:02d} s"
 
 
+# IPOPT's cost per OCP interval and iteration, measured on the 2-core Xeon of docs/verify.md
+# ("Cost": 30 .. 45 ms per iteration at 300 intervals interpreted, about a third compiled) while its
+# batched simulator ran at _REF_NS_PER_STEP per scenario-step (what _verify_estimate times): the
+# estimate scales them by this machine's simulator speed.
+_REF_NS_PER_STEP = 16.0
+_IPOPT_S_PER_INTERVAL_ITERATION = {False: 120e-6, True: 40e-6}
+
+
+def _verify_estimate_text(d) -> str:
+    """A rough estimate of ``run_verify(d)``'s time, before it starts: verify.work_estimate's counts
+    at this machine's simulator speed (a batch timed here, some 10 ms) and IPOPT's typical cost
+    scaled by it. Reads the clock: the CLI's business, never the library's."""
+    import time
+
+    import numpy as np
+
+    from rolldesign.analysis.verify import _ITERATIONS_PER_SOLVE as _ITERATIONS, work_estimate
+    from rolldesign.sim.kernel import Batch, LoopSettings, plant_table, simulate_batch, steering_inputs
+
+    w = work_estimate(d)
+    spec = d.spec
+    n = 256  # enough scenarios for both threads' lanes, as the search's batches
+    inputs = steering_inputs([(spec.maneuvers[spec.design.maneuvers[0]], 1.0)],
+                             steering_ratio=float(spec.vehicle.steering_ratio),
+                             time_step_s=float(spec.design.time_step_s), duration_s=2.0)
+    plants = plant_table(d.vehicle, [d.points[-1].params])
+    batch = Batch(plant=np.zeros(n, int), steering=np.zeros(n, int),
+                  speed_mps=np.full(n, float(max(spec.design.speeds_mps))), gain=np.zeros(n))
+    settings = dataclasses.replace(LoopSettings.from_spec(spec), settle_tolerance=None)  # every step
+    simulate_batch(plants, inputs, batch, settings=settings, stop_at_violation=False)  # numba's load
+    t0 = time.perf_counter()
+    simulate_batch(plants, inputs, batch, settings=settings, stop_at_violation=False)
+    per_step = (time.perf_counter() - t0) / (n * inputs.n_steps)
+    scale = per_step / (_REF_NS_PER_STEP * 1e-9)
+    seconds = w.scenario_steps * per_step + \
+        w.interval_iterations * _IPOPT_S_PER_INTERVAL_ITERATION[w.compiled] * scale
+    return (f"rough estimate {_duration_text(seconds)} (the simulator timed on this machine, "
+            f"{per_step * 1e9:.0f} ns per scenario-step; IPOPT at a typical {_ITERATIONS} iterations per solve"
+            f"{', compiled' if w.compiled else ''})")
+
+
 class _Heartbeat:
     """Verify's progress where no bar shows (stderr is a log, a pipe, CI): the number of cases up
     front, then one line on stderr per finished step (the global search, each case), so that a run
@@ -825,6 +866,7 @@ class _Heartbeat:
         self.name = d.spec.name
         self.varying = _varying_axes(grid_axes(d.spec))
         self.cases = 0
+        self.estimate = _verify_estimate_text(d)
         self.t0 = self.clock()
         self.t_cases = self.t0  # when the cases began (after the global search)
 
@@ -834,7 +876,7 @@ class _Heartbeat:
         if case is None:
             self.cases = cases
             typer.echo(f"verify: {self.name}: {cases} case(s) to search (grid point x speed x controller), "
-                       "one line per finished case", err=True)
+                       f"one line per finished case; {self.estimate}", err=True)
             return
         now = self.clock()
         left = "" if done >= cases else (

@@ -206,8 +206,10 @@ def test_verify_off_a_terminal_prints_a_heartbeat_per_case_on_stderr(verified):
     r, doc, _ = verified
     assert r.exit_code == 1, r.output  # the step steer is not the worst case
     beats = [line for line in r.stderr.splitlines() if line.startswith("verify: ")]
-    assert beats[0] == ("verify: mmst_table2: 2 case(s) to search (grid point x speed x controller), "
-                        "one line per finished case")
+    assert re.fullmatch(r"verify: mmst_table2: 2 case\(s\) to search \(grid point x speed x controller\), "
+                        r"one line per finished case; rough estimate (\d+ s|\d+ min \d\d s) \(the simulator timed "
+                        r"on this machine, \d+ ns per scenario-step; IPOPT at a typical 100 iterations per solve\)",
+                        beats[0]), beats[0]
     assert re.fullmatch(r"verify: global search done \(.*\)", beats[1])
     cases = [line for line in beats if line.startswith("verify: case ")]
     assert len(cases) == 2 == len(doc["cases"])
@@ -288,3 +290,22 @@ def test_verify_progress_bar_is_on_stderr(monkeypatch):
         assert callable(cb)
         cb(1, 2)
     assert sys.stdout.getvalue() == ""
+
+
+def test_verify_work_estimate_counts_the_settings():
+    """What verify will compute, from the settings alone: the global search's samples plus the
+    re-simulations per gain case over the evaluation horizon, and IPOPT solves x intervals x the
+    typical iterations (three widths for a thresholded law, one for the uncontrolled car)."""
+    from rolldesign.analysis import verify as V
+
+    from .helpers import design_for
+
+    over = {"uncertainty": {"cg_height_m": [0.6, 0.85]}, "design": {"duration_s": 5.0},
+            "verify": {"intervals": 100, "refine": "best", "search": {"runs": 2, "population": 8, "generations": 5}}}
+    d = design_for("mmst_table2", overrides=over)
+    w = V.work_estimate(d)
+    n_eval = round(5.0 / d.spec.design.time_step_s)
+    assert w.cases == 4  # 2 points x 1 speed x (proportional, none)
+    assert w.scenario_steps == 4 * n_eval * (2 * 8 * 5 + V._EXACT_PER_CASE)
+    assert w.interval_iterations == (2 * 3 + 2 * 1) * 100 * V._ITERATIONS_PER_SOLVE
+    assert not w.compiled  # 800 interval-solves: below the compile threshold

@@ -87,7 +87,7 @@ from rolldesign.sim.kernel import (_PACKED, MIN_SPEED_MPS, Batch, LoopSettings, 
                   simulate_batch, trace_reference)
 from rolldesign.spec.schema import Verify, recorded_csv_text
 
-__all__ = ["Attempt", "StartSpread", "ExactTrace", "VerifyCase", "VerifyResult", "CaseDone", "run_verify",
+__all__ = ["VerifyWork", "work_estimate", "Attempt", "StartSpread", "ExactTrace", "VerifyCase", "VerifyResult", "CaseDone", "run_verify",
            "verify_json", "verify_files", "case_keys", "merge_results", "run_cases", "worst_input_files", "worst_input_name", "summary_table", "lever_text",
            "CONTROLLED", "SAME_OPTIMUM"]
 
@@ -970,6 +970,55 @@ def case_keys(design: Design) -> tuple[tuple[int, float, str], ...]:
     ``run_verify`` adds it); ``only=`` takes positions in this tuple."""
     pr = _prepare(design, "interpreted")
     return tuple((design.points[i].index, v, c) for i, v, c in pr.keys)
+
+
+# Typical IPOPT iterations per solve (one width of one start): 37 .. 200 measured on the paper's
+# spec (docs/verify.md), about 100 on average.
+_ITERATIONS_PER_SOLVE = 100
+# Exact re-simulations per searched case besides the CMA-ES samples: the structured families and
+# the runs' best inputs (docs/verify.md, "Cost").
+_EXACT_PER_CASE = 300
+
+
+@dataclass(frozen=True)
+class VerifyWork:
+    """What ``run_verify(design)`` will compute, in machine-independent units, for an estimate of
+    its time before it starts (`work_estimate`; the CLI times this machine's simulator).
+
+    Attributes
+    ----------
+    cases : int
+    scenario_steps : float
+        RK4 steps of the batched simulator: the global search's samples and re-simulations, each
+        of ``design.duration_s`` (or T) at ``design.time_step_s`` (an upper bound: settled runs stop
+        early).
+    interval_iterations : float
+        IPOPT iterations x OCP intervals (``_ITERATIONS_PER_SOLVE`` per solve: typical, not exact).
+    compiled : bool
+        Whether ``nlp="auto"`` compiles the NLP (the refinement is long enough; a compiler permitting).
+    """
+
+    cases: int
+    scenario_steps: float
+    interval_iterations: float
+    compiled: bool
+
+
+def work_estimate(design: Design) -> VerifyWork:
+    """The work of ``run_verify(design)`` (VerifyWork): counts from the spec's verify settings,
+    nothing simulated."""
+    pr = _prepare(design, "interpreted")
+    vs, su = pr.vs, pr.su
+    gain_cases = [(c, g) for (_, _, c), g in zip(pr.keys, pr.gains) if c != "sliding"]
+    per_search = vs.search.runs * vs.search.population * vs.search.generations + _EXACT_PER_CASE
+    steps = su.n_eval * per_search * len(gain_cases) if "global" in vs.starts else 0.0
+    per_case = len(vs.starts) if vs.refine == "all" else (1 if vs.refine == "best" else 0)
+    solves = sum(per_case * (len(su.smooth_widths) if c != "none" and g != 0.0 and (pr.thr > 0.0 or pr.roll_ltr) else 1)
+                 for c, g in gain_cases)
+    solves += per_case * (len(pr.keys) - len(gain_cases))  # the sliding law: one width
+    return VerifyWork(cases=len(pr.keys), scenario_steps=float(steps),
+                      interval_iterations=float(solves * su.n * _ITERATIONS_PER_SOLVE),
+                      compiled=solves * su.n >= _COMPILE_WORK and c_compiler() is not None)
 
 
 def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | None = None,
