@@ -866,7 +866,9 @@ class _Heartbeat:
         self.name = d.spec.name
         self.varying = _varying_axes(grid_axes(d.spec))
         self.cases = 0
-        self.estimate = _verify_estimate_text(d)
+        # The estimate needs the design (its gains and plants); the cluster's heartbeat has the spec
+        # only (the designs are made on the workers) and gives none.
+        self.estimate = _verify_estimate_text(d) if getattr(d, "gains", None) is not None else None
         self.t0 = self.clock()
         self.t_cases = self.t0  # when the cases began (after the global search)
 
@@ -876,7 +878,8 @@ class _Heartbeat:
         if case is None:
             self.cases = cases
             typer.echo(f"verify: {self.name}: {cases} case(s) to search (grid point x speed x controller), "
-                       f"one line per finished case; {self.estimate}", err=True)
+                       "one line per finished case" + ("" if self.estimate is None else f"; {self.estimate}"),
+                       err=True)
             return
         now = self.clock()
         left = "" if done >= cases else (
