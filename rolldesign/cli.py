@@ -610,6 +610,12 @@ def harden(
     margin: Optional[float] = typer.Option(
         None, "--margin", min=0.0, max=0.2,
         help="design.ltr_margin of the hardened spec: hold the corpus at ltr_limit x (1 - margin)."),
+    workers: Optional[int] = typer.Option(
+        None, "--workers", min=1, max=1024, help="Run the cases (spec, grid point, speed, controller) on a local dask "
+                                                 "cluster of N processes (default: in this process). Same results."),
+    scheduler: Optional[str] = typer.Option(
+        None, "--scheduler", metavar="ADDRESS", help="Run the cases on the workers of an existing dask scheduler "
+                                                     "(tcp://host:8786). Same results."),
 ) -> None:
     """Design, verify, add every breaking input to the design set, bisect again, until verify finds
     no input above the LTR limit (exit 0) or --rounds pass (exit 3).
@@ -617,11 +623,15 @@ def harden(
     Writes SPECDIR/NAME.yaml (the hardened spec, NAME = <spec name>_hardened) and its corpus of
     recorded inputs SPECDIR/NAME.corpus-<hash>/, the corpus first, so that a kill at any moment
     leaves the old pair or the new one. `rolldesign synth SPECDIR/NAME.yaml` then designs the
-    hardened gains with no optimizer.
+    hardened gains with no optimizer. With --workers or --scheduler each round's verify runs its
+    cases as dask tasks (the cluster opened once for all rounds); the files are byte for byte the
+    same. Exit 2 on bad input (or an unreachable scheduler).
 
-    Example:
+    Examples:
 
       rolldesign harden specs/mmst_table2.yaml --threshold-step 0.5
+
+      rolldesign harden specs/mmst_table2.yaml --threshold-step 0.5 --workers 2
     """
 
     def body():
@@ -635,6 +645,8 @@ def harden(
         from rolldesign.spec.loader import load_spec_text
         from rolldesign.spec.schema import spec_sha256
 
+        if workers is not None and scheduler is not None:
+            raise SpecError("harden: give --workers N or --scheduler ADDRESS, not both")
         (ls,) = _load_all([spec])
         new_name = name or f"{ls.spec.name}_hardened"
         from rolldesign.spec.checks import name_problems
@@ -655,11 +667,26 @@ def harden(
                   f"worst peak |LTR| {rnd.worst_peak:.4f}, gains [{gains}]")
 
         description = f"{ls.spec.description} Hardened by rolldesign harden from {spec.name}.".strip()
+        from contextlib import nullcontext
+
+        from rolldesign.analysis.fleet import ClusterError
+
+        fleet = nullcontext(None)
+        if workers is not None or scheduler is not None:
+            from rolldesign.analysis.fleet import Fleet, Where
+
+            fleet = Fleet(Where(workers=workers, scheduler=scheduler))
         try:
-            res = run_harden(ls.spec, source_name=ls.source_name, rounds=rounds, corpus_dir=staging_dir,
-                             threshold_step=threshold_step, margin=margin, name=new_name, description=description,
-                             run_verify=lambda d: _verify_located(d, ls),
-                             progress=report)
+            # One cluster for every round (a local cluster's start and its workers' first case cost
+            # seconds), closed before anything is written, and on any error or interrupt.
+            with fleet as cluster:
+                res = run_harden(ls.spec, source_name=ls.source_name, rounds=rounds, corpus_dir=staging_dir,
+                                 threshold_step=threshold_step, margin=margin, name=new_name, description=description,
+                                 run_verify=(lambda d: _verify_located(d, ls)) if cluster is None else
+                                 (lambda d: _verify_on_fleet(cluster, d)),
+                                 progress=report)
+        except ClusterError:
+            raise  # (the cluster's, not the spec's: no file to name)
         except RolldesignError as exc:
             _locate(exc, ls)
             raise
@@ -1271,6 +1298,26 @@ def _verify_fleet_located(loaded, *, workers, scheduler):
     except RolldesignError as exc:
         _fleet_error(exc, loaded)
         raise
+
+
+def _verify_on_fleet(fleet, d):
+    """``run_verify(d)`` on an open ``fleet.Fleet`` (harden's round: one task per case, merged on a
+    worker, no plots), one heartbeat line per case in case order on stderr (nothing under --quiet).
+    Its errors are located by the caller (the failing case's stage, point, speed and controller)."""
+    from types import SimpleNamespace
+
+    beat: list[_Heartbeat] = []
+
+    def on_case(_k, done, cases, case):
+        if _State.quiet:
+            return
+        if case is None:
+            # (the spec only: no up-front estimate, which times the one-process run)
+            beat.append(_Heartbeat(SimpleNamespace(spec=d.spec)))
+        beat[0].on_case(done, cases, case)
+
+    (got,) = fleet.verify([d], on_case=on_case, files=False)
+    return got.result
 
 
 _MAX_ARTIFACT_BYTES = 256 << 20  # a 4096-model bank's JSON is some 10 MB

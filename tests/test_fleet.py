@@ -1,14 +1,20 @@
 """verify at fleet scale (rolldesign/analysis/fleet.py, `verify --workers N` / `--scheduler`): the
 same bytes in one process, on one worker, on two, and on a scheduler whose worker is killed in a
 case; an unreachable scheduler is exit 2 with nothing written; a case raising on a worker is
-exit 3 naming the case, without the worker's traceback. Each test runs a reduced spec (two grid
-points, 60 OCP intervals, a budget of a few dozen samples) in well under a minute."""
+exit 3 naming the case, without the worker's traceback; so is a case whose workers die every
+time; a scheduler lost mid-run is exit 2 with nothing written. `harden --workers` (one verify
+per round on one cluster) writes the same hardened spec and corpus as in one process. Each test
+runs a reduced spec (two grid points, 60 OCP intervals, a budget of a few dozen samples) in well
+under a minute."""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -243,3 +249,202 @@ def test_dask_is_imported_only_when_used():
             "print('dask' in sys.modules, 'distributed' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.split() == ["False", "False"]
+
+
+def harden_spec(tmp_path: Path) -> Path:
+    """A harden that takes 3 rounds in some 10 s in one process: the paper's car at two CG heights,
+    the |a_y| law at 3 m/s^2 (no threshold co-design needed), a short coarse design simulation
+    (5 s at 2 ms), proportional only, a small global search without refinement."""
+    doc = yaml.safe_load((ROOT / "specs" / "mmst_table2.yaml").read_text())
+    doc["name"] = "small"
+    doc["uncertainty"]["cg_height_m"] = [0.5, 0.85]
+    doc["controller"]["activation_threshold_mps2"] = 3.0
+    doc["design"]["duration_s"] = 5.0
+    doc["design"]["time_step_s"] = 0.002
+    doc["verify"] = {"controllers": ["proportional"], "starts": ["design_worst", "l1", "global"], "refine": "none",
+                     "horizon_s": 3.0, "intervals": 150,
+                     "search": {"population": 12, "generations": 8, "runs": 1, "knots": 16}}
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    p = tmp_path / "small.yaml"
+    p.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return p
+
+
+@pytest.mark.slow
+def test_harden_on_workers_writes_the_same_bytes_on_one_cluster_for_every_round(tmp_path, monkeypatch):
+    import rolldesign.analysis.fleet as fleet
+
+    harden_spec(tmp_path / "a")
+    harden_spec(tmp_path / "b")
+    monkeypatch.chdir(tmp_path / "a")  # (relative paths: the lines naming the files written are the same)
+    here = run("harden", "small.yaml", "--rounds", 4)
+    assert here.exit_code == 0, here.output
+    assert "harden: round 3:" in here.stdout  # (several rounds: the cluster serves each)
+    started = []
+    real = fleet.local_cluster
+
+    def counted(workers):
+        started.append(real(workers))
+        return started[-1]
+
+    monkeypatch.setattr(fleet, "local_cluster", counted)
+    monkeypatch.chdir(tmp_path / "b")
+    there = run("harden", "small.yaml", "--rounds", 4, "--workers", 2)
+    assert there.exit_code == 0, there.output
+    assert tree(tmp_path / "b") == tree(tmp_path / "a")  # the hardened spec, its corpus (and the input spec)
+    assert there.stdout == here.stdout  # the rounds, the trade-off table, what was written
+    assert len(started) == 1 and started[0].status.name == "closed"  # opened once, closed at the end
+    # Each round's heartbeat, in case order.
+    lines = [ln.split(" h=")[0] for ln in there.stderr.splitlines() if ln.startswith("verify: case ")]
+    assert lines == ["verify: case 1/2", "verify: case 2/2"] * 3
+
+
+def test_harden_takes_workers_or_a_scheduler_not_both(tmp_path):
+    r = run("harden", harden_spec(tmp_path), "--workers", 1, "--scheduler", "tcp://127.0.0.1:1")
+    assert r.exit_code == 2 and "error: harden: give --workers N or --scheduler ADDRESS, not both" in r.output
+    r = run("harden", harden_spec(tmp_path), "--workers", 0)
+    assert r.exit_code == 2 and "--workers" in r.output
+
+
+@pytest.mark.slow
+def test_harden_with_an_unreachable_scheduler_is_exit_2_and_nothing_is_written(tmp_path):
+    spec = harden_spec(tmp_path)
+    address = f"tcp://127.0.0.1:{closed_port()}"
+    t0 = time.monotonic()
+    r = run("harden", spec, "--scheduler", address)
+    assert r.exit_code == 2, r.output
+    (line,) = [ln for ln in r.output.splitlines() if ln.startswith("error: ")]
+    # (before any design: the cluster is opened first; not located in the spec, which is not the cause)
+    assert line == f"error: cannot reach the dask scheduler at {address} (no answer within 5 s); nothing was written"
+    assert "Traceback" not in r.output and "harden: round" not in r.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["small.yaml"]
+    assert time.monotonic() - t0 < 40
+
+
+@pytest.mark.slow
+def test_a_case_whose_workers_die_every_time_is_exit_3_naming_it(tmp_path):
+    """A case that kills its worker (as running out of memory would) on a scheduler that allows
+    no deaths (``distributed.scheduler.allowed-failures`` 0: the first is final; by default dask
+    reruns it on another worker up to 3 times): KilledWorker, reported as the case's failure."""
+    import dask
+    from distributed import Client
+
+    from rolldesign.analysis.fleet import local_cluster
+
+    spec = fleet_spec(tmp_path, refine="none")
+
+    def patch():  # on the workers present (the nanny's restarted ones run the real case)
+        import rolldesign.analysis.verify as v
+
+        real = v.run_cases
+
+        def run_cases(design, only, *, nlp="auto"):
+            if list(only) == [0]:
+                os._exit(1)
+            return real(design, only, nlp=nlp)
+
+        v.run_cases = run_cases
+
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+        with local_cluster(2) as cluster, Client(cluster) as client:
+            client.run(patch)
+            r = run("verify", spec, "--out", tmp_path / "out", "--scheduler", cluster.scheduler_address)
+    assert r.exit_code == 3, r.output
+    (line,) = [ln for ln in r.output.splitlines() if ln.startswith("error: ")]
+    # Case 0 is the first in case order: named first whichever other cases its worker held.
+    assert line.startswith("error: ") and "fleet.yaml: [verify] h=0.5 k=36000 c=5000, 34.4 m/s, proportional: the " \
+                                          "workers running it died every time it was tried (out of memory?)" in line
+    assert "Traceback" not in r.output and "KilledWorker" not in r.output
+    assert not (tmp_path / "out").exists()
+
+
+def start_scheduler(tmp_path: Path):
+    """A dask scheduler and one worker, each a process of its own: (scheduler, worker, address)."""
+    env = {**os.environ, "NUMBA_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    info = tmp_path / "scheduler.json"
+    sched = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port",
+                              "0", "--no-dashboard", "--scheduler-file", str(info)], env=env,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 30
+    address = None
+    while address is None and time.monotonic() < deadline:
+        try:
+            address = json.loads(info.read_text())["address"]
+        except (OSError, ValueError, KeyError):
+            time.sleep(0.1)
+    assert address is not None, "the scheduler did not start"
+    worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", "--nthreads", "1", "--no-nanny",
+                               "--no-dashboard", address], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return sched, worker, address
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command, stream, cue", [
+    ("verify", "stderr", "case(s) to search"),  # while the cases run
+    ("harden", "stderr", "case(s) to search"),  # while round 1's cases run
+    ("harden", "stdout", "harden: round 1:"),  # between rounds: round 2's cases submitted to a lost scheduler
+], ids=["verify", "harden-in-a-round", "harden-between-rounds"])
+def test_a_scheduler_lost_mid_run_is_exit_2_and_nothing_is_written(tmp_path, command, stream, cue):
+    """The scheduler process killed during the run: the client's futures are cancelled, which the
+    CLI reports as the lost scheduler (exit 2, one line; in a process of its own, so that what
+    distributed logs on stderr is seen too)."""
+    spec = fleet_spec(tmp_path, refine="none") if command == "verify" else harden_spec(tmp_path)
+    sched, worker, address = start_scheduler(tmp_path)
+    cli = None
+    try:
+        args = ["--out", str(tmp_path / "out")] if command == "verify" else []
+        cli = subprocess.Popen([sys.executable, "-c", "from rolldesign.cli import main; main()", command, str(spec),
+                                *args, "--scheduler", address], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True, cwd=tmp_path)
+        seen = []
+        for ln in getattr(cli, stream):
+            seen.append(ln)
+            if cue in ln:
+                break
+        assert any(cue in ln for ln in seen), "".join(seen)
+        time.sleep(0.5 if stream == "stderr" else 0.0)
+        sched.kill()
+        t0 = time.monotonic()
+        out, err = cli.communicate(timeout=120)
+        assert time.monotonic() - t0 < 30  # (the client's reconnection attempts: 5 s)
+    finally:
+        for proc in (cli, worker, sched):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    assert cli.returncode == 2, err
+    errors = [ln for ln in err.splitlines() if ln.startswith("error: ")]
+    assert errors == [f"error: lost the dask scheduler at {address} during the run (the connection to it closed); "
+                      "nothing was written"], err
+    assert "Traceback" not in err and "ERROR" not in err
+    assert not (tmp_path / "out").exists() and not list(tmp_path.glob("*hardened*"))
+
+
+@pytest.mark.slow
+def test_ctrl_c_in_harden_on_workers_ends_the_cluster_too(tmp_path):
+    """SIGINT while a round's cases run on a local cluster: exit 130, the one `interrupted` line,
+    nothing written, and no process of the cluster left (its workers exit with their parent)."""
+    import psutil
+
+    spec = harden_spec(tmp_path)
+    cli = subprocess.Popen([sys.executable, "-c", "from rolldesign.cli import main; main()", "harden", str(spec),
+                            "--workers", "2"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    try:
+        for ln in cli.stderr:
+            if "case(s) to search" in ln:
+                break
+        kids = psutil.Process(cli.pid).children(recursive=True)
+        assert len(kids) >= 2  # the workers (and multiprocessing's resource tracker)
+        cli.send_signal(signal.SIGINT)
+        _, err = cli.communicate(timeout=60)
+    finally:
+        if cli.poll() is None:
+            cli.kill()
+            cli.wait()
+    assert cli.returncode == 130
+    assert err.strip().splitlines()[-1:] == ["interrupted; nothing was written"]  # (no warning after it)
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline and any(k.is_running() and k.status() != psutil.STATUS_ZOMBIE for k in kids):
+        time.sleep(0.2)
+    assert not [k.pid for k in kids if k.is_running() and k.status() != psutil.STATUS_ZOMBIE]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["small.yaml"]
