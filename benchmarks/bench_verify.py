@@ -43,8 +43,10 @@ def main() -> int:
         spec = spec.model_copy(update={"uncertainty": spec.uncertainty.model_copy(
             update={"cg_height_m": tuple(hs[i] for i in keep)})})
     d_new = design(spec, source_name=ls.source_name)
+    # Today: IPOPT from the two starts, its final points only (``iterates=False`` below), no polish.
     today = spec.model_copy(update={"verify": spec.verify.model_copy(
-        update={"starts": ("design_worst", "l1"), "refine": "all"})})
+        update={"starts": ("design_worst", "l1"), "refine": "all",
+                "polish": spec.verify.polish.model_copy(update={"generations": 0})})})
     d_old = dataclasses.replace(d_new, spec=today, spec_sha256=spec_sha256(today))
 
     # Warm-up: the numba kernel (cached on disk), cma and casadi.
@@ -62,7 +64,7 @@ def main() -> int:
     runs = {}
     for name, d, nlp in (("today", d_old, "interpreted"), ("default", d_new, "auto")):
         w0, c0 = time.perf_counter(), time.process_time()
-        res = run_verify(d, nlp=nlp)
+        res = run_verify(d, nlp=nlp, iterates=name == "default")  # today: IPOPT's final points, as before
         runs[name] = (res, time.perf_counter() - w0, time.process_time() - c0)
         print(f"{name:8s} wall {runs[name][1]:7.1f} s  cpu {runs[name][2]:7.1f} s  "
               f"(starts {list(d.spec.verify.starts)}, refine {d.spec.verify.refine}, nlp {nlp})", flush=True)

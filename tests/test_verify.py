@@ -18,7 +18,7 @@ from typer.testing import CliRunner
 from rolldesign.cli import app
 from rolldesign.errors import SpecError
 from rolldesign.design.gains import certified_peak_ltr
-from rolldesign.analysis.verify import run_verify, summary_table, verify_files
+from rolldesign.analysis.verify import run_verify, summary_table, verify_files, verify_json
 
 from .helpers import ROOT, design_for, spec_dict, spec_text
 
@@ -52,8 +52,11 @@ def test_at_least_as_bad_as_the_design_set(h085):
         start = [a for a in c.attempts if a.start == "design_worst" and a.status == "start"][0]
         assert start.peak_ltr == pytest.approx(c.design_peak_ltr, abs=2e-3)
         assert c.peak_ltr == max(a.peak_ltr for a in c.attempts)
-        assert any(a.status == "Solve_Succeeded" for a in c.attempts)
     prop, none = res.cases
+    assert any(a.status == "Solve_Succeeded" for a in prop.attempts)
+    # The uncontrolled car is a linear loop: its worst input is the linear program's (the
+    # `linear_optimum` family), and with `refine: best` IPOPT does not run for it.
+    assert all(a.status == "start" for a in none.attempts) and none.found_by.endswith(" start")
     # The step steer was not the worst case: the proportional law at its minimal gain (design
     # peak 1.0) breaks the limit for a steering input within the same angle and rate limits.
     assert prop.design_peak_ltr == pytest.approx(1.0, abs=1e-3)
@@ -79,6 +82,56 @@ def test_worst_input_is_within_the_limits_and_its_peak_is_exact(h085):
             on = np.abs(tr.ay_mps2) > res.activation_threshold_mps2
             assert np.allclose(tr.u_n[on], c.gain * tr.ay_mps2[on]) and np.all(tr.u_n[~on] == 0.0)
             assert tr.speed_mps[-1] < c.speed_mps  # braking: m v' = -|u|
+
+
+@pytest.fixture(scope="module")
+def h085_final_points():
+    """The case of ``h085`` as verify ran before: IPOPT's final points only, no exact polish (the
+    verify settings do not enter the case seeds: the same global search)."""
+    d = design_for("mmst_table2", overrides={**H085, "verify": {**FAST_VERIFY, "polish": {"generations": 0}}})
+    return run_verify(d, iterates=False)
+
+
+@pytest.mark.slow
+def test_every_iterate_and_the_polish_only_add(h085, h085_final_points):
+    new, old = h085.cases[0], h085_final_points.cases[0]
+    assert new.controller == old.controller == "proportional"
+    solves = [a for a in new.attempts if a.status != "polish"]
+    # The same starts and the same IPOPT runs (recording the iterates does not change the path).
+    key = lambda a: (a.start, a.smoothing_mps2, a.status, a.iterations)  # noqa: E731
+    assert [key(a) for a in solves] == [key(a) for a in old.attempts]
+    for a, b in zip(solves, old.attempts):
+        assert a.peak_ltr >= b.peak_ltr  # the final point is among the iterates
+        if a.status == "start":
+            assert a.iterate is None and a.peak_ltr == b.peak_ltr
+        else:
+            assert 0 <= a.iterate <= a.iterations
+            assert (a.peak_ltr == b.peak_ltr) if a.iterate == a.iterations else (a.peak_ltr > b.peak_ltr)
+    assert any(a.iterate is not None and a.iterate < a.iterations for a in solves), "no iterate beat a final point"
+    assert new.peak_ltr >= old.peak_ltr
+    polished = [a for a in new.attempts if a.status == "polish"]
+    assert len(polished) <= 1
+    if polished:
+        assert new.found_by.endswith(" + exact polish") and new.peak_ltr == polished[0].peak_ltr
+        assert polished[0].peak_ltr > max(a.peak_ltr for a in solves)
+    # Reported in the JSON.
+    doc = json.loads(verify_json(h085))
+    assert [a["iterate"] for a in doc["cases"][0]["attempts"]] == [a.iterate for a in new.attempts]
+
+
+@pytest.mark.slow
+def test_the_uncontrolled_cars_linear_program_is_its_worst_input(h085):
+    """K = 0 is a linear loop: with `refine: best` verify takes the linear program's input and runs
+    no IPOPT nor CMA-ES; refining every start finds no more (up to the discretisation)."""
+    lp = h085.cases[1]
+    assert lp.controller == "none" and all(a.status == "start" for a in lp.attempts)
+    assert lp.search.evaluations < 400  # the families and the known starts only, no CMA-ES samples
+    d = design_for("mmst_table2", overrides={**H085, "verify": {**FAST_VERIFY, "controllers": ["none"],
+                                                                "refine": "all"}})
+    (c,) = run_verify(d).cases
+    refined = [a.peak_ltr for a in c.attempts if a.status != "start"]
+    assert refined and max(refined) <= lp.peak_ltr * (1 + 1e-3)
+    assert c.peak_ltr == pytest.approx(lp.peak_ltr, rel=1e-3)
 
 
 @pytest.mark.parametrize("case", ["uncontrolled", "always_active"])

@@ -540,7 +540,8 @@ def _genome_basis(t_nodes: np.ndarray, knots: int) -> np.ndarray:
 
 
 def global_search(plants: PlantTable, cases: Sequence[SearchCase], *, space: SearchSpace, population: int,
-                  generations: int, runs: int, knots: int, families: Sequence[str]) -> tuple[SearchResult, ...]:
+                  generations: int, runs: int, knots: int, families: Sequence[str],
+                  sigma0: float = _SIGMA0) -> tuple[SearchResult, ...]:
     """Search the worst admissible input of every case (module docstring), all cases batched.
 
     Parameters
@@ -552,6 +553,9 @@ def global_search(plants: PlantTable, cases: Sequence[SearchCase], *, space: Sea
         CMA-ES samples per generation, generations, runs per case, genome knots.
     families : sequence of str
         Names from ``FAMILIES``.
+    sigma0 : float
+        CMA-ES's initial step in the genome (the scale's 0.5 and the knots' delta_max units);
+        verify's exact polish of a refined input uses a small one (a local search).
 
     Returns
     -------
@@ -589,7 +593,7 @@ def global_search(plants: PlantTable, cases: Sequence[SearchCase], *, space: Sea
             if generations > 0:
                 seed_r = rng.integers(0, 2**63 - 1)
                 gen = np.random.default_rng(seed_r)
-                es = cma.CMAEvolutionStrategy(np.zeros(knots + 1), _SIGMA0, {
+                es = cma.CMAEvolutionStrategy(np.zeros(knots + 1), float(sigma0), {
                     "popsize": int(population), "seed": float("nan"), "randn": _randn(gen), "verbose": -9,
                     "verb_log": 0, "verb_disp": 0, "maxiter": int(generations)})
             runs_state.append([j, r, b, es, b])

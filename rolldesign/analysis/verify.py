@@ -110,6 +110,10 @@ _TRACE_TAIL_S = 1.0
 # about 2,000 on an idle 2-core machine).
 _COMPILE_WORK = 4000
 _JIT_LOCK = threading.Lock()  # one NLP compile at a time (it changes the working directory)
+# One IPOPT solve at a time per process: a solver's iterate recorder (``_iterate_recorder``) is
+# shared by every case that uses the solver (casadi holds the GIL through a solve anyway, so
+# threads of one dask worker gain nothing by solving at the same time).
+_SOLVE_LOCK = threading.Lock()
 # Two starts ended at the same local optimum when their exact peaks differ by at most this
 # fraction of the case's best (IPOPT's tolerance and the resampling move a peak by ~1e-4).
 SAME_OPTIMUM = 1e-3
@@ -130,13 +134,22 @@ class Attempt:
         with nothing to smooth (K = 0 or threshold 0), and for ``sliding`` (one solve per start,
         its sat smoothed with the fixed e of ``_SLIDING_SAT_EPS``).
     status : str
-        IPOPT's return status; ``start`` for the start itself; ``error: ...`` if CasADi raised.
+        IPOPT's return status; ``start`` for the start itself; ``error: ...`` if CasADi raised;
+        ``polish`` for the exact polish of the case's best input (``verify.polish``; recorded only
+        when it found more; ``iterations`` is then its generations).
     iterations : int
     smoothed_peak_ltr : float
         s LTR_d(T) of this input in the OCP's smoothed model (at the first width for a start);
         NaN (null in the JSON) with ``verify.refine: none``, which builds no OCP.
     peak_ltr : float
         Exact re-simulated peak |LTR_d| (``math.inf`` if the exact loop diverged).
+    iterate : int or None
+        The IPOPT iteration whose steering input this attempt is: of a solve of a gain law, the
+        iterate with the highest exact peak among all of the solve's iterates (``iterations``
+        when it is IPOPT's final point); None for a start, a sliding-mode solve (its final point)
+        and an error. (The smoothed model is not the exact loop: an iterate IPOPT passes on its
+        way, or one of a solve stopped at ``max_iter``, is often worse for the smoothed
+        objective and better for the exact peak.)
     """
 
     start: str
@@ -145,6 +158,7 @@ class Attempt:
     iterations: int
     smoothed_peak_ltr: float
     peak_ltr: float
+    iterate: int | None = None
 
 
 @dataclass(frozen=True)
@@ -463,12 +477,54 @@ def c_compiler() -> str | None:
     return shutil.which("cc") or shutil.which("gcc")
 
 
+def _iterate_recorder(ca, nx: int, ng: int, n_p: int, first_rate: int):
+    """An IPOPT ``iteration_callback`` that keeps the steering rates (``x[first_rate:]``) of every
+    iterate of the solve in progress (``.rates``; the caller clears it before a solve).
+
+    Why: IPOPT maximises the smoothed model's LTR_d(T), and the exact switched loop is not that
+    model; at the narrow widths the solve often stops at ``max_iter`` wherever it is, and which
+    iterate it stops at decides the answer (h = 0.85 m of the paper's spec: 1.42 .. 1.44 exact,
+    1.04 smoothed, from the same width-0.3 optimum). Every iterate is an admissible input once
+    projected on the limits, and re-simulating it exactly costs ~0.2 ms against IPOPT's ~7 ms per
+    iteration, so the best of them is kept: a lower bound of the worst case can only rise."""
+
+    class _Iterates(ca.Callback):
+        def __init__(self):
+            ca.Callback.__init__(self)
+            self.rates: list[np.ndarray] = []
+            self.construct("rolldesign_verify_iterates", {})
+
+        def get_n_in(self):
+            return ca.nlpsol_n_out()
+
+        def get_n_out(self):
+            return 1
+
+        def get_name_in(self, i):
+            return ca.nlpsol_out(i)
+
+        def get_name_out(self, i):
+            return "ret"
+
+        def get_sparsity_in(self, i):
+            # x only: casadi passes no other output to an empty input (copying the constraints
+            # and multipliers at every iteration cost a third of a millisecond)
+            return ca.Sparsity.dense(nx, 1) if ca.nlpsol_out(i) == "x" else ca.Sparsity(0, 0)
+
+        def eval(self, arg):
+            self.rates.append(np.array(arg[0], dtype=float).ravel()[first_rate:].copy())
+            return [0]  # 0: go on
+
+    return _Iterates()
+
+
 def _nlp(ca, co: dict, q, *, threshold: float, umax: float, braking: bool, n: int, dt: float, substeps: int,
          max_iter: int, tol: float, sliding: _SlidingLaw | None, compiler: str | None):
-    """(rollout, cold solver, warm solver) of the multiple-shooting NLP over the coefficients ``co``
-    (parameters: K, w, s, then q). ``compiler``: a C compiler to JIT-compile the NLP's functions
-    with (``-O1 -ffp-contract=off``: the compiled code evaluates what casadi's virtual machine
-    evaluates, bit for bit, some 3 x faster), or None for the virtual machine."""
+    """(rollout, cold solver, warm solver, iterate recorder) of the multiple-shooting NLP over the
+    coefficients ``co`` (parameters: K, w, s, then q). ``compiler``: a C compiler to JIT-compile
+    the NLP's functions with (``-O1 -ffp-contract=off``: the compiled code evaluates what
+    casadi's virtual machine evaluates, bit for bit, some 3 x faster), or None for the virtual
+    machine. Both solvers report their iterates to the recorder (``_iterate_recorder``)."""
     a, bd, cay, day, bu = co["a"], co["bd"], co["cay"], co["day"], co["bu"]
     c_ltr, mass_kg, ltr_on_level = co["c_ltr"], co["mass_kg"], co["ltr_on_level"]
     x = ca.SX.sym("x", 6)
@@ -534,8 +590,9 @@ def _nlp(ca, co: dict, q, *, threshold: float, umax: float, braking: bool, n: in
     c_obj = ca.Function("c_ltr", [q], [c_ltr])(qs) if nq else c_ltr  # the constant row as it was
     nlp = {"x": ca.vertcat(ca.vec(xs), ca.vec(us)), "p": ps,
            "f": -ps[2] * ca.dot(c_obj, xs[:4, n]), "g": ca.vec(nxt - xs[:, 1:])}
+    recorder = _iterate_recorder(ca, int(nlp["x"].shape[0]), int(nlp["g"].shape[0]), int(ps.shape[0]), 6 * (n + 1))
     base = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.linear_solver": "mumps",
-            "ipopt.max_iter": int(max_iter), "ipopt.tol": float(tol)}
+            "ipopt.max_iter": int(max_iter), "ipopt.tol": float(tol), "iteration_callback": recorder}
     warm_opts = {"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-4,
                  "ipopt.warm_start_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6}
     if compiler is None:
@@ -543,7 +600,7 @@ def _nlp(ca, co: dict, q, *, threshold: float, umax: float, braking: bool, n: in
         # Warm start from the previous width's primal-dual solution: a small barrier parameter and
         # bound pushes, or IPOPT would first push the solution back into the interior.
         warm = ca.nlpsol("verify_warm", "ipopt", nlp, {**base, **warm_opts})
-        return rollout, cold, warm
+        return rollout, cold, warm, recorder
     import shutil
     import tempfile
 
@@ -569,7 +626,7 @@ def _nlp(ca, co: dict, q, *, threshold: float, umax: float, braking: bool, n: in
         finally:
             os.chdir(here)
             shutil.rmtree(tmp, ignore_errors=True)
-    return rollout, cold, warm
+    return rollout, cold, warm, recorder
 
 
 @functools.lru_cache(maxsize=8)
@@ -614,7 +671,7 @@ class _Ocp:
         if self.shared:
             self._q = _q_values(plants, row, mass_kg=mass_kg, threshold=threshold, ltr_on_level=ltr_on_level,
                                 umax=umax)
-            self._rollout, self.cold, self.warm = _shared_nlp(
+            self._rollout, self.cold, self.warm, self._iterates = _shared_nlp(
                 threshold_law=threshold > 0.0, roll_ltr=ltr_on_level is not None, finite_umax=math.isfinite(umax),
                 braking=bool(braking), n=n, dt=self.dt, substeps=int(substeps), max_iter=int(max_iter),
                 tol=float(tol), compiler=compiler)
@@ -622,7 +679,7 @@ class _Ocp:
             self._q = np.zeros(0)
             co, q = _coefficients(ca, plants, row, mass_kg=mass_kg, threshold=threshold, ltr_on_level=ltr_on_level,
                                   umax=umax, symbolic=False)
-            self._rollout, self.cold, self.warm = _nlp(
+            self._rollout, self.cold, self.warm, self._iterates = _nlp(
                 ca, co, q, threshold=threshold, umax=umax, braking=braking, n=n, dt=self.dt, substeps=substeps,
                 max_iter=max_iter, tol=tol, sliding=sliding, compiler=None)
 
@@ -645,18 +702,29 @@ class _Ocp:
 
     def solve(self, z0, v0: float, gain: float, width: float, sign: float, warm):
         """One IPOPT solve from ``z0`` (warm: the previous solve's duals, or None). Returns (rates (N,),
-        status, iterations, smoothed objective s LTR_d(T), duals, the primal solution z)."""
+        status, iterations, smoothed objective s LTR_d(T), duals, the primal solution z, the
+        rates of every iterate (list of (N,), in iteration order))."""
         lbx, ubx = self.bounds(v0)
         kw = dict(x0=z0, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0, p=np.concatenate([[gain, width, sign], self._q]))
         solver = self.cold
         if warm is not None:
             kw.update(lam_x0=warm[0], lam_g0=warm[1])
             solver = self.warm
-        sol = solver(**kw)
-        st = solver.stats()
+        with _SOLVE_LOCK:
+            self._iterates.rates = []
+            try:
+                sol = solver(**kw)
+            finally:
+                its, self._iterates.rates = self._iterates.rates, []
+            st = solver.stats()
         z = np.array(sol["x"], dtype=float).ravel()
         return (z[6 * (self.n + 1):], str(st["return_status"]), int(st["iter_count"]), -float(sol["f"]),
-                (sol["lam_x"], sol["lam_g"]), z)
+                (sol["lam_x"], sol["lam_g"]), z, its)
+
+    def smoothed(self, angles: np.ndarray, v0: float, gain: float, width: float, sign: float) -> float:
+        """s LTR_d(T) of the smoothed model under the input through ``angles`` (N + 1,) at the nodes."""
+        xs = self.rollout(np.diff(angles) / self.dt, v0, gain, width)
+        return float(sign * (self.c_ltr @ xs[:4, -1]))
 
 
 def _project(rate: np.ndarray, dt: float, rate_max: float, delta_max: float) -> np.ndarray:
@@ -848,7 +916,8 @@ def _refine(ocp: _Ocp, su: _Setup, kind: str, rate0: np.ndarray, v: float, gain:
             smooth_law: bool):
     """One IPOPT solve per width from the start ``rate0`` (continuation).
 
-    Returns a list of (start, width or None, status, iterations, smoothed objective, angles (N + 1,))."""
+    Returns a list of (start, width or None, status, iterations, smoothed objective, angles (N + 1,),
+    the angles of every iterate of the solve (list of (N + 1,), in iteration order))."""
     # A law with nothing to smooth is solved once (the width does not enter its model).
     widths = su.smooth_widths if smooth_law else su.smooth_widths[-1:]
     xs = ocp.rollout(rate0, v, gain, widths[0])
@@ -859,12 +928,13 @@ def _refine(ocp: _Ocp, su: _Setup, kind: str, rate0: np.ndarray, v: float, gain:
     for w in widths:
         label = w if smooth_law else None
         try:
-            rate, status, iters, obj, warm, z = ocp.solve(z, v, gain, w, sign, warm)
+            rate, status, iters, obj, warm, z, its = ocp.solve(z, v, gain, w, sign, warm)
         except RuntimeError as exc:  # CasADi raised (not an IPOPT status): keep what we have
-            cands.append((kind, label, f"error: {exc}".splitlines()[0][:200], 0, math.nan, last))
+            cands.append((kind, label, f"error: {exc}".splitlines()[0][:200], 0, math.nan, last, []))
             break
         last = _project(rate, su.dt_ocp, su.rate_max, su.delta_max)
-        cands.append((kind, label, status, iters, obj, last))
+        cands.append((kind, label, status, iters, obj, last,
+                      [_project(r, su.dt_ocp, su.rate_max, su.delta_max) for r in its]))
     return cands
 
 
@@ -972,6 +1042,21 @@ def case_keys(design: Design) -> tuple[tuple[int, float, str], ...]:
     return tuple((design.points[i].index, v, c) for i, v, c in pr.keys)
 
 
+def _linear_exact(pr: _Run, speed_dynamics: str, ctrl: str, gain: float) -> bool:
+    """The case's loop is linear and time-invariant and the global search's linear program
+    (`linear_optimum`) is its worst input over the OCP's node grid, up to the re-simulation's
+    discretisation: the uncontrolled car (K = 0: no brake, constant speed), or an always-on law
+    (threshold 0, |a_y| law) without a brake limit at constant speed. Neither CMA-ES nor, with
+    ``refine: best``, IPOPT can find more there (the paper's spec: IPOPT's best was the LP's, or
+    up to 3e-4 below it, at all 8 heights), so neither runs."""
+    vs = pr.vs
+    if ctrl == "sliding" or "linear_optimum" not in vs.search.families or "global" not in vs.starts:
+        return False
+    if gain == 0.0:
+        return True
+    return pr.thr == 0.0 and not pr.roll_ltr and not math.isfinite(pr.umax) and speed_dynamics != "braking"
+
+
 # Typical IPOPT iterations per solve (one width of one start): 37 .. 200 measured on the paper's
 # spec (docs/verify.md), about 100 on average.
 _ITERATIONS_PER_SOLVE = 100
@@ -1010,11 +1095,16 @@ def work_estimate(design: Design) -> VerifyWork:
     pr = _prepare(design, "interpreted")
     vs, su = pr.vs, pr.su
     gain_cases = [(c, g) for (_, _, c), g in zip(pr.keys, pr.gains) if c != "sliding"]
-    per_search = vs.search.runs * vs.search.population * vs.search.generations + _EXACT_PER_CASE
-    steps = su.n_eval * per_search * len(gain_cases) if "global" in vs.starts else 0.0
+    sd = design.spec.design.speed_dynamics
+    lin = [_linear_exact(pr, sd, c, g) for c, g in gain_cases]
+    cma_samples = vs.search.runs * vs.search.population * vs.search.generations
+    steps = su.n_eval * sum(_EXACT_PER_CASE + (0 if f else cma_samples) for f in lin) if "global" in vs.starts else 0.0
+    if vs.refine != "none":
+        steps += su.n_eval * vs.polish.population * vs.polish.generations * sum(not f for f in lin)
     per_case = len(vs.starts) if vs.refine == "all" else (1 if vs.refine == "best" else 0)
-    solves = sum(per_case * (len(su.smooth_widths) if c != "none" and g != 0.0 and (pr.thr > 0.0 or pr.roll_ltr) else 1)
-                 for c, g in gain_cases)
+    solves = sum((0 if f and vs.refine == "best" else per_case)
+                 * (len(su.smooth_widths) if c != "none" and g != 0.0 and (pr.thr > 0.0 or pr.roll_ltr) else 1)
+                 for (c, g), f in zip(gain_cases, lin))
     solves += per_case * (len(pr.keys) - len(gain_cases))  # the sliding law: one width
     return VerifyWork(cases=len(pr.keys), scenario_steps=float(steps),
                       interval_iterations=float(solves * su.n * _ITERATIONS_PER_SOLVE),
@@ -1023,7 +1113,7 @@ def work_estimate(design: Design) -> VerifyWork:
 
 def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | None = None,
                on_case: Callable[[int, int, CaseDone | None], None] | None = None,
-               nlp: str = "auto", only: Sequence[int] | None = None) -> VerifyResult:
+               nlp: str = "auto", only: Sequence[int] | None = None, iterates: bool = True) -> VerifyResult:
     """Search the worst steering input against every controller of ``spec.verify.controllers``, at
     every grid point and speed (``verify.speeds_mps``, default the design speeds).
 
@@ -1054,6 +1144,10 @@ def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | No
         derives from the design fingerprint and the case, `adversary.case_seed`, and no other
         case enters its search), so results of disjoint subsets merge (`merge_results`) into
         the full run's result. None (the default): every case.
+    iterates : bool
+        True (the default): each IPOPT solve of a gain law yields the best of all its iterates by
+        the exact peak (``_iterate_recorder``). False: IPOPT's final point only, as verify was
+        before (the benchmark's baseline of "today").
 
     Returns
     -------
@@ -1065,7 +1159,8 @@ def run_verify(design: Design, *, progress: Callable[[int, int, str], None] | No
     SpecError
         The spec has no ``design`` section (no gains to attack), or a verify speed is out of range.
     """
-    return _finish(design, *_search(design, progress=progress, on_case=on_case, nlp=nlp, only=only))
+    return _finish(design, *_search(design, progress=progress, on_case=on_case, nlp=nlp, only=only,
+                                    iterates=iterates))
 
 
 def run_cases(design: Design, only: Sequence[int], *, nlp: str = "auto") -> VerifyResult:
@@ -1079,7 +1174,7 @@ def run_cases(design: Design, only: Sequence[int], *, nlp: str = "auto") -> Veri
     return _finish(design, pr, sel, found, {}, warnings, whole=False)
 
 
-def _search(design: Design, *, progress, on_case, nlp: str, only: Sequence[int] | None):
+def _search(design: Design, *, progress, on_case, nlp: str, only: Sequence[int] | None, iterates: bool = True):
     """The cases of ``run_verify`` (its body up to `_finish`): ``(run, case positions, found, sliding
     runs, warnings)``."""
     pr = _prepare(design, nlp)
@@ -1104,6 +1199,9 @@ def _search(design: Design, *, progress, on_case, nlp: str, only: Sequence[int] 
         on_case(0, len(sel), None)
     worst: dict[int, _DesignWorst] = {}
     gain_keys = [j for j in sel if keys[j][2] != "sliding"]
+
+    def linear_exact(ctrl: str, gain: float) -> bool:
+        return _linear_exact(pr, d.speed_dynamics, ctrl, gain)
     if gain_keys:
         for j, w in zip(gain_keys, _design_set_worst(plants, inputs, [keys[j] for j in gain_keys],
                                                      [gains[j] for j in gain_keys], su.exact)):
@@ -1145,8 +1243,19 @@ def _search(design: Design, *, progress, on_case, nlp: str, only: Sequence[int] 
             cases_in.append(adversary.SearchCase(
                 plant=i, speed_mps=v, gain=gains[j], model=single_track(veh, points[i].params, v),
                 seed=adversary.case_seed(base, points[i].index, v, ctrl, sc.seed), known=known))
-        res = adversary.global_search(plants, cases_in, space=space, population=sc.population,
-                                      generations=sc.generations, runs=sc.runs, knots=sc.knots, families=sc.families)
+        # A linear loop's worst input is the `linear_optimum` family's linear program: CMA-ES runs
+        # only on the others (``linear_exact``). Two batches; a case's result does not depend on
+        # the batch it is in (it is seeded from the case).
+        lin = [linear_exact(keys[j][2], gains[j]) for j in gain_keys]
+        res = [None] * len(gain_keys)
+        for is_lin, gens in ((False, sc.generations), (True, 0)):
+            part = [r for r, f in enumerate(lin) if f == is_lin]
+            if part:
+                got = adversary.global_search(plants, [cases_in[r] for r in part], space=space,
+                                              population=sc.population, generations=gens, runs=sc.runs,
+                                              knots=sc.knots, families=sc.families)
+                for r, g in zip(part, got):
+                    res[r] = g
         searched = dict(zip(gain_keys, res))
         if progress is not None:
             progress(1, total, "global search")
@@ -1158,7 +1267,8 @@ def _search(design: Design, *, progress, on_case, nlp: str, only: Sequence[int] 
         # machine, to the same bits. (Decided on every case of the design, not on ``only``: a
         # subset compiles as the full run does.)
         per_case = len(vs.starts) if vs.refine == "all" else (1 if vs.refine == "best" else 0)
-        solves = sum(per_case * (len(su.smooth_widths) if c != "none" and g != 0.0 and (thr > 0.0 or roll_ltr) else 1)
+        solves = sum((0 if vs.refine == "best" and linear_exact(c, g) else per_case)
+                     * (len(su.smooth_widths) if c != "none" and g != 0.0 and (thr > 0.0 or roll_ltr) else 1)
                      for (_, _, c), g in zip(keys, gains) if c != "sliding")
         if solves * su.n < _COMPILE_WORK:
             compiler = None
@@ -1214,22 +1324,31 @@ def _search(design: Design, *, progress, on_case, nlp: str, only: Sequence[int] 
         if vs.refine == "all":
             chosen = set(range(len(starts)))
         elif vs.refine == "best":
-            chosen = {int(np.argmax(p0))}
+            chosen = set() if linear_exact(ctrl, gain) else {int(np.argmax(p0))}
         else:
             chosen = set()
         cands, peaks, tpks, runs = [], [], [], []
         for k, ((kind, rate0), first) in enumerate(zip(starts, firsts)):
-            cands.append(first[:6])
+            cands.append(first[:6] + (None,))
             peaks.append(p0[k])
             tpks.append(t0[k])
             runs.append(r0[k])
             if k in chosen:
-                sols = _refine(ocp, su, kind, rate0, v, gain, first[6], smooth_law)
-                pk, tp, rr = exact([c[5] for c in sols])
-                cands += sols
-                peaks += list(pk)
-                tpks += list(tp)
-                runs += rr
+                for c in _refine(ocp, su, kind, rate0, v, gain, first[6], smooth_law):
+                    # A gain law's solve is its best iterate by the exact peak (``_iterate_recorder``),
+                    # IPOPT's final point first (it wins a tie); the sliding law's exact loop is
+                    # closedloop.simulate, some 50 ms a run: its final point only.
+                    alts = [c[5]] + ([] if is_sm or not iterates else c[6])
+                    pk, tp, rr = exact(alts)
+                    b = int(np.argmax(np.where(np.isfinite(pk), pk, np.inf)))
+                    if b == 0:
+                        cands.append(c[:6] + (None if is_sm or c[2].startswith("error") else c[3],))
+                    else:  # iterate b - 1 (IPOPT counts the starting point as iteration 0)
+                        cands.append(c[:4] + (ocp.smoothed(alts[b], v, gain, su.smooth_widths[-1] if c[1] is None
+                                                           else c[1], first[6]), alts[b], b - 1))
+                    peaks.append(pk[b])
+                    tpks.append(tp[b])
+                    runs.append(rr[b])
         peaks = np.where(np.isfinite(peaks), peaks, np.inf)
         tpks = np.array(tpks)
         if is_sm:
@@ -1239,11 +1358,33 @@ def _search(design: Design, *, progress, on_case, nlp: str, only: Sequence[int] 
                                     "its peak counts as infinite")
                     break
         best = int(np.argmax(peaks))
+        pol = vs.polish
+        found_by = _found_by(cands[best])
+        if not is_sm and vs.refine != "none" and pol.generations > 0 and math.isfinite(peaks[best]) \
+                and not linear_exact(ctrl, gain):
+            # The exact polish (VerifyPolish): a local CMA-ES on the exact loop around the best
+            # input, seeded from the case like the global search (its own stream).
+            got = adversary.global_search(
+                plants, [adversary.SearchCase(plant=i, speed_mps=v, gain=gain, model=single_track(veh, pt.params, v),
+                                              seed=adversary.case_seed(base, pt.index, v, f"{ctrl} polish",
+                                                                       vs.search.seed),
+                                              known=((cands[best][0], cands[best][5]),))],
+                space=space, population=pol.population, generations=pol.generations, runs=1, knots=vs.search.knots,
+                families=(), sigma0=pol.sigma)[0].runs[0]
+            if got.peak_ltr > peaks[best]:
+                sm = math.nan if ocp is None else abs(ocp.smoothed(got.delta_rad, v, gain, su.smooth_widths[-1], 1.0))
+                cands.append((cands[best][0], None, "polish", int(pol.generations), sm, got.delta_rad.copy(), None))
+                peaks = np.append(peaks, got.peak_ltr)
+                tpks = np.append(tpks, got.t_peak_s)
+                runs.append(None)
+                best = len(cands) - 1
+                found_by += " + exact polish"
         if is_sm:
             sliding_runs[pos] = runs[best]
         attempts = tuple(Attempt(start=c[0], smoothing_mps2=c[1], status=c[2], iterations=c[3],
-                                 smoothed_peak_ltr=float(c[4]), peak_ltr=float(p)) for c, p in zip(cands, peaks))
-        solves = [a for a in attempts if a.status != "start"]
+                                 smoothed_peak_ltr=float(c[4]), peak_ltr=float(p), iterate=c[6])
+                         for c, p in zip(cands, peaks))
+        solves = [a for a in attempts if a.status not in ("start", "polish")]
         if solves and not any(a.status in _CONVERGED for a in solves):
             warnings.append(f"{where}: no IPOPT solve converged (statuses "
                             f"{sorted({a.status for a in solves})}); the worst input is "
@@ -1260,9 +1401,7 @@ def _search(design: Design, *, progress, on_case, nlp: str, only: Sequence[int] 
         found.append(dict(
             point=pt, speed_mps=v, controller=ctrl, gain=gain, peak_ltr=float(peaks[best]),
             t_peak_s=float(tpks[best]), breaks_limit=bool(peaks[best] > su.exact.ltr_limit),
-            smoothed_peak_ltr=float(bc[4]),
-            found_by=(f"{bc[0]} start" if bc[2] == "start" else f"{bc[0]} + IPOPT"
-                      + ("" if bc[1] is None else f" w={bc[1]:g}")),
+            smoothed_peak_ltr=float(bc[4]), found_by=found_by,
             design_peak_ltr=w.peak, design_scenario=Scenario(rows_meta[w.row][0], rows_meta[w.row][1], v),
             design_t_peak_s=w.t_peak, design_max_rate_degps=float(rate_degps[w.row]),
             l1_bound=float(l1), attempts=attempts, spread=_spread(attempts), search=searched.get(j),
@@ -1274,6 +1413,14 @@ def _search(design: Design, *, progress, on_case, nlp: str, only: Sequence[int] 
                                                 peak_ltr=float(peaks[best]),
                                                 breaks_limit=bool(peaks[best] > su.exact.ltr_limit)))
     return pr, sel, found, sliding_runs, warnings
+
+
+def _found_by(c) -> str:
+    """How a candidate (start, width, status, iterations, smoothed, angles, iterate) was found."""
+    if c[2] == "start":
+        return f"{c[0]} start"
+    return (f"{c[0]} + IPOPT" + ("" if c[1] is None else f" w={c[1]:g}")
+            + ("" if c[6] is None or c[6] == c[3] else f" (iterate {c[6]} of {c[3]})"))
 
 
 # The start of the warning a failed NLP compile gives (once per run; `merge_results` keeps one).
@@ -1439,7 +1586,7 @@ def verify_json(result: VerifyResult) -> str:
             "always_active_l1_bound": _num(c.l1_bound),
             "attempts": [{"start": a.start, "smoothing_mps2": a.smoothing_mps2, "status": a.status,
                           "iterations": a.iterations, "smoothed_peak_ltr": _num(a.smoothed_peak_ltr),
-                          "peak_ltr": _num(a.peak_ltr)} for a in c.attempts],
+                          "peak_ltr": _num(a.peak_ltr), "iterate": a.iterate} for a in c.attempts],
             "starts": {"per_start": [{"start": k, "peak_ltr": _num(v)} for k, v in c.spread.peaks],
                        "best": _num(c.spread.best), "median": _num(c.spread.median), "worst": _num(c.spread.worst),
                        "distinct_optima": c.spread.distinct_optima},

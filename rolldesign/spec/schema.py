@@ -562,6 +562,19 @@ class VerifySearch(_Model):
     seed: Annotated[int, Field(ge=0, le=2**63 - 1)] = 0
 
 
+class VerifyPolish(_Model):
+    """The exact polish of `verify` (docs/verify.md): a local CMA-ES on the batched exact simulator
+    around each gain-law case's best input after the IPOPT refinement (the smoothed model IPOPT
+    maximises is not the switched loop; a small step around its optimum finds 0.02 .. 0.5 % more
+    on the paper's spec). Cost: ``population x generations`` exact simulations per case."""
+
+    population: Annotated[int, Field(ge=4, le=1000)] = 16  # CMA-ES samples per generation
+    generations: Annotated[int, Field(ge=0, le=10_000)] = 30  # 0 = no polish
+    # CMA-ES's initial step: the input's scale in units of 0.5 and the genome's knots (the search's
+    # `knots`) in units of the road-wheel angle limit; small: a local search.
+    sigma: Annotated[float, Field(gt=0, le=1)] = 0.005
+
+
 class Verify(_Model):
     """Adversarial steering search of `rolldesign verify` (docs/verify.md): per grid point, speed
     and controller, an optimal control problem over the steering profile within
@@ -592,6 +605,7 @@ class Verify(_Model):
     # (the starts as they are: no OCP is built or solved).
     refine: Literal["all", "best", "none"] = "best"
     search: VerifySearch = VerifySearch()
+    polish: VerifyPolish = VerifyPolish()
     ipopt: VerifyIpopt = VerifyIpopt()
 
 
