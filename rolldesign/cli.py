@@ -600,13 +600,15 @@ def _tradeoff_table(rows, name: str, unit: str) -> list[str]:
 
 @app.command(context_settings=CONTEXT)
 def harden(
-    spec: Path = typer.Argument(..., readable=False, help="The spec to harden (it must have a design section)."),
+    specs: List[Path] = typer.Argument(..., readable=False,
+                                       help="The specs to harden (each must have a design section)."),
     rounds: int = typer.Option(6, "--rounds", min=1, max=100, help="At most this many verify rounds."),
     threshold_step: Optional[float] = typer.Option(
         None, "--threshold-step", min=0.0,
         help="Threshold co-design: lower the activation law's threshold by this step (m/s^2 for "
              "activation_threshold_mps2, LTR units for roll_ltr's on_level) while a point has no feasible gain."),
-    name: Optional[str] = typer.Option(None, "--name", help="Name of the hardened spec (default: NAME_hardened)."),
+    name: Optional[str] = typer.Option(None, "--name", help="Name of the hardened spec (default: NAME_hardened; "
+                                                            "one SPEC only)."),
     margin: Optional[float] = typer.Option(
         None, "--margin", min=0.0, max=0.2,
         help="design.ltr_margin of the hardened spec: hold the corpus at ltr_limit x (1 - margin)."),
@@ -625,48 +627,43 @@ def harden(
     leaves the old pair or the new one. `rolldesign synth SPECDIR/NAME.yaml` then designs the
     hardened gains with no optimizer. With --workers or --scheduler each round's verify runs its
     cases as dask tasks (the cluster opened once for all rounds); the files are byte for byte the
-    same. Exit 2 on bad input (or an unreachable scheduler).
+    same. Several specs are hardened one after the other (on one cluster), and written once all
+    are hardened: if one fails, nothing is written. Exit 2 on bad input (or an unreachable
+    scheduler).
 
     Examples:
 
       rolldesign harden specs/mmst_table2.yaml --threshold-step 0.5
 
-      rolldesign harden specs/mmst_table2.yaml --threshold-step 0.5 --workers 2
+      rolldesign harden specs/car_*.yaml --threshold-step 0.5 --workers 2
     """
 
     def body():
-        import hashlib
-
-        import yaml
-
-        from rolldesign.artifacts import remove_units, write_artifacts
         from rolldesign.design.harden import harden as run_harden
-        from rolldesign.errors import DesignError
-        from rolldesign.spec.loader import load_spec_text
-        from rolldesign.spec.schema import spec_sha256
 
         if workers is not None and scheduler is not None:
             raise SpecError("harden: give --workers N or --scheduler ADDRESS, not both")
-        (ls,) = _load_all([spec])
-        new_name = name or f"{ls.spec.name}_hardened"
+        if name is not None and len(specs) > 1:
+            raise SpecError(f"harden: --name names one hardened spec, and {len(specs)} specs are given; "
+                            "harden them one at a time to name each, or leave the default NAME_hardened")
+        loaded = _load_all(list(specs))
         from rolldesign.spec.checks import name_problems
 
-        problems = name_problems(new_name)
-        if problems:
-            raise SpecError(f"the hardened spec's name {new_name!r} {problems[0]}; give another with --name")
-        staging_dir = f"{new_name}.corpus"
+        new_names = []
+        for ls in loaded:
+            new_name = name or f"{ls.spec.name}_hardened"
+            problems = name_problems(new_name)
+            if problems:
+                raise SpecError(f"the hardened spec's name: {problems[0]}; give another with --name")
+            new_names.append(new_name)
+        outputs = [p.parent.resolve() / f"{n}.yaml" for p, n in zip(specs, new_names)]
+        inputs = {p.resolve() for p in specs}
+        for p, out in zip(specs, outputs):
+            if out in inputs:
+                raise SpecError(f"harden: the hardened spec of {p} would be written over the spec {out.name} given "
+                                "beside it; harden them one at a time")
 
         from rolldesign.design.harden import law_threshold
-
-        _, unit, key = law_threshold(ls.spec)
-
-        def report(rnd):
-            gains = ", ".join(f"{g:.1f}" for g in rnd.gains)
-            _info(f"harden: round {rnd.round}: {key.rsplit('.', 1)[-1]} {rnd.threshold:g}{unit}"
-                  f"{' (lowered)' if rnd.lowered_threshold else ''}, {len(rnd.broken)} case(s) broken, "
-                  f"worst peak |LTR| {rnd.worst_peak:.4f}, gains [{gains}]")
-
-        description = f"{ls.spec.description} Hardened by rolldesign harden from {spec.name}.".strip()
         from contextlib import nullcontext
 
         from rolldesign.analysis.fleet import ClusterError
@@ -676,78 +673,111 @@ def harden(
             from rolldesign.analysis.fleet import Fleet, Where
 
             fleet = Fleet(Where(workers=workers, scheduler=scheduler))
-        try:
-            # One cluster for every round (a local cluster's start and its workers' first case cost
-            # seconds), closed before anything is written, and on any error or interrupt.
-            with fleet as cluster:
-                res = run_harden(ls.spec, source_name=ls.source_name, rounds=rounds, corpus_dir=staging_dir,
+        def harden_one(spec, ls, new_name, cluster):
+            _, unit, key = law_threshold(ls.spec)
+            who = f"{ls.spec.name}: " if len(loaded) > 1 else ""
+
+            def report(rnd):
+                gains = ", ".join(f"{g:.1f}" for g in rnd.gains)
+                _info(f"harden: {who}round {rnd.round}: {key.rsplit('.', 1)[-1]} {rnd.threshold:g}{unit}"
+                      f"{' (lowered)' if rnd.lowered_threshold else ''}, {len(rnd.broken)} case(s) broken, "
+                      f"worst peak |LTR| {rnd.worst_peak:.4f}, gains [{gains}]")
+
+            description = f"{ls.spec.description} Hardened by rolldesign harden from {spec.name}.".strip()
+            try:
+                res = run_harden(ls.spec, source_name=ls.source_name, rounds=rounds, corpus_dir=f"{new_name}.corpus",
                                  threshold_step=threshold_step, margin=margin, name=new_name, description=description,
                                  run_verify=(lambda d: _verify_located(d, ls)) if cluster is None else
                                  (lambda d: _verify_on_fleet(cluster, d)),
                                  progress=report)
-        except ClusterError:
-            raise  # (the cluster's, not the spec's: no file to name)
-        except RolldesignError as exc:
-            _locate(exc, ls)
-            raise
-        table = _tradeoff_table(res.tradeoff, key.rsplit(".", 1)[-1], unit)
-        for line in table:
-            _info(line)
-        digest = hashlib.sha256("".join(f"{n}\n{t}" for n, t in sorted(res.corpus.items())).encode()).hexdigest()
-        corpus_dir = f"{new_name}.corpus-{digest[:12]}"
-        # The hardened YAML: the user's document, with the corpus, the threshold and the name.
-        doc = yaml.safe_load(spec.read_text(encoding="utf-8"))
-        doc["name"] = new_name
-        doc["description"] = description
-        ctl = doc.setdefault("controller", {})
-        if res.spec.controller.activation.law == "roll_ltr":
-            act = res.spec.controller.activation
-            ctl["activation"] = {**ctl.get("activation", {}), "on_level": act.on_level, "off_level": act.off_level}
-        else:
-            ctl["activation_threshold_mps2"] = res.spec.controller.activation_threshold_mps2
-        doc.setdefault("maneuvers", {})
-        for n in res.corpus:
-            doc["maneuvers"][n] = {"type": "recorded", "file": f"{corpus_dir}/{n}.csv"}
-        doc["design"]["maneuvers"] = list(res.spec.design.maneuvers)
-        if margin is not None:
-            doc["design"]["ltr_margin"] = margin
-        # The record of the verify that found nothing above the limit (not in the spec hash).
-        doc["verification"] = res.verification.model_dump(mode="json")
-        worst = max(c.peak_ltr for p in res.verification.points for c in p.cases)
-        head = (f"# Generated by `rolldesign harden {spec.name}` (edit {spec.name} and run harden again).\n"
-                f"# Verify found no input above limits.ltr_limit after {len(res.rounds)} round(s) (worst peak\n"
-                f"# |LTR| {worst:.4f}, the verification section); {len(res.corpus)} new worst input(s) in {corpus_dir}/.\n")
-        head += "".join(f"# {line}\n" for line in table)
-        text = head + yaml.safe_dump(doc, sort_keys=False, allow_unicode=False, width=100)
-        out_dir = spec.parent
-        target = out_dir / f"{new_name}.yaml"
-        keep = {str(m["file"]).split("/", 1)[0] for m in doc["maneuvers"].values()
-                if isinstance(m, dict) and m.get("type") == "recorded" and "file" in m}
-        old = sorted(p.name for p in out_dir.glob(f"{new_name}.corpus-*") if p.name != corpus_dir and p.name not in keep)
-        fresh = res.corpus and not (out_dir / corpus_dir).exists()
-        if res.corpus:
-            write_artifacts({f"{corpus_dir}/{n}.csv": t for n, t in res.corpus.items()}, out_dir)
-        try:
-            # What will be written loads, carries a record that applies, and designs as hardened.
-            check = load_spec_text(text.encode("utf-8"), str(target))
-        except SpecError as exc:
-            if fresh:
-                remove_units(out_dir, [corpus_dir])
-            raise DesignError("harden", "the hardened spec would not load back as hardened (nothing written): "
-                                        + "; ".join(p.message for p in exc.problems)) from None
-        if check.spec.verification is None or spec_sha256(check.spec) != res.verification.spec_sha256:
-            if fresh:
-                remove_units(out_dir, [corpus_dir])
-            raise DesignError("harden", "the hardened spec would not reproduce the verified design (its hash differs); "
-                                        "nothing written")
-        write_artifacts({target.name: text}, out_dir)
-        remove_units(out_dir, old)  # the spec no longer names them
-        _info(f"wrote {target} ({len(res.corpus)} recorded input(s) in {out_dir / corpus_dir if res.corpus else 'no new corpus'}); "
-              f"{key} {law_threshold(res.spec)[0]:g}{unit}; worst verified peak |LTR| {worst:.4f}; "
-              f"spec sha256 {check.sha256[:12]}")
-        _info(f"next: rolldesign synth {target}")
+            except ClusterError:
+                raise  # (the cluster's, not the spec's: no file to name)
+            except RolldesignError as exc:
+                _locate(exc, ls)
+                raise
+            table = _tradeoff_table(res.tradeoff, key.rsplit(".", 1)[-1], unit)
+            for line in table:
+                _info(f"{who}{line}" if who else line)
+            return res, table, description, unit, key
+
+        # One cluster for every round of every spec (a local cluster's start and its workers'
+        # first case cost seconds), closed before anything is written, and on any error or
+        # interrupt. Every spec is hardened before any is written: a failure writes nothing.
+        with fleet as cluster:
+            hardened = [harden_one(p, ls, n, cluster) for p, ls, n in zip(specs, loaded, new_names)]
+        for spec, ls, new_name, (res, table, description, unit, key) in zip(specs, loaded, new_names, hardened):
+            _write_hardened(spec, new_name, res, table, description, unit, key, margin)
 
     _run(body)
+
+
+def _write_hardened(spec: Path, new_name: str, res, table: list[str], description: str, unit: str, key: str,
+                    margin: float | None) -> None:
+    """Write one hardened spec beside ``spec``: its corpus first, then the YAML (each atomic), once
+    it loads back as the verified design; the corpus directories it no longer names are removed."""
+    import hashlib
+
+    import yaml
+
+    from rolldesign.artifacts import remove_units, write_artifacts
+    from rolldesign.design.harden import law_threshold
+    from rolldesign.errors import DesignError
+    from rolldesign.spec.loader import load_spec_text
+    from rolldesign.spec.schema import spec_sha256
+
+    digest = hashlib.sha256("".join(f"{n}\n{t}" for n, t in sorted(res.corpus.items())).encode()).hexdigest()
+    corpus_dir = f"{new_name}.corpus-{digest[:12]}"
+    # The hardened YAML: the user's document, with the corpus, the threshold and the name.
+    doc = yaml.safe_load(spec.read_text(encoding="utf-8"))
+    doc["name"] = new_name
+    doc["description"] = description
+    ctl = doc.setdefault("controller", {})
+    if res.spec.controller.activation.law == "roll_ltr":
+        act = res.spec.controller.activation
+        ctl["activation"] = {**ctl.get("activation", {}), "on_level": act.on_level, "off_level": act.off_level}
+    else:
+        ctl["activation_threshold_mps2"] = res.spec.controller.activation_threshold_mps2
+    doc.setdefault("maneuvers", {})
+    for n in res.corpus:
+        doc["maneuvers"][n] = {"type": "recorded", "file": f"{corpus_dir}/{n}.csv"}
+    doc["design"]["maneuvers"] = list(res.spec.design.maneuvers)
+    if margin is not None:
+        doc["design"]["ltr_margin"] = margin
+    # The record of the verify that found nothing above the limit (not in the spec hash).
+    doc["verification"] = res.verification.model_dump(mode="json")
+    worst = max(c.peak_ltr for p in res.verification.points for c in p.cases)
+    head = (f"# Generated by `rolldesign harden {spec.name}` (edit {spec.name} and run harden again).\n"
+            f"# Verify found no input above limits.ltr_limit after {len(res.rounds)} round(s) (worst peak\n"
+            f"# |LTR| {worst:.4f}, the verification section); {len(res.corpus)} new worst input(s) in {corpus_dir}/.\n")
+    head += "".join(f"# {line}\n" for line in table)
+    text = head + yaml.safe_dump(doc, sort_keys=False, allow_unicode=False, width=100)
+    out_dir = spec.parent
+    target = out_dir / f"{new_name}.yaml"
+    keep = {str(m["file"]).split("/", 1)[0] for m in doc["maneuvers"].values()
+            if isinstance(m, dict) and m.get("type") == "recorded" and "file" in m}
+    old = sorted(p.name for p in out_dir.glob(f"{new_name}.corpus-*") if p.name != corpus_dir and p.name not in keep)
+    fresh = res.corpus and not (out_dir / corpus_dir).exists()
+    if res.corpus:
+        write_artifacts({f"{corpus_dir}/{n}.csv": t for n, t in res.corpus.items()}, out_dir)
+    try:
+        # What will be written loads, carries a record that applies, and designs as hardened.
+        check = load_spec_text(text.encode("utf-8"), str(target))
+    except SpecError as exc:
+        if fresh:
+            remove_units(out_dir, [corpus_dir])
+        raise DesignError("harden", "the hardened spec would not load back as hardened (nothing written): "
+                                    + "; ".join(p.message for p in exc.problems)) from None
+    if check.spec.verification is None or spec_sha256(check.spec) != res.verification.spec_sha256:
+        if fresh:
+            remove_units(out_dir, [corpus_dir])
+        raise DesignError("harden", "the hardened spec would not reproduce the verified design (its hash differs); "
+                                    "nothing written")
+    write_artifacts({target.name: text}, out_dir)
+    remove_units(out_dir, old)  # the spec no longer names them
+    _info(f"wrote {target} ({len(res.corpus)} recorded input(s) in {out_dir / corpus_dir if res.corpus else 'no new corpus'}); "
+          f"{key} {law_threshold(res.spec)[0]:g}{unit}; worst verified peak |LTR| {worst:.4f}; "
+          f"spec sha256 {check.sha256[:12]}")
+    _info(f"next: rolldesign synth {target}")
 
 
 @app.command(context_settings=CONTEXT)

@@ -130,6 +130,60 @@ def test_harden_needs_a_design_section(tmp_path):
     assert not list(tmp_path.glob("*hardened*"))
 
 
+def _named(tmp_path: Path, sub: str, name: str, **kw) -> Path:
+    """``small_spec`` in ``tmp_path/sub`` under another name."""
+    (tmp_path / sub).mkdir(exist_ok=True)
+    p = small_spec(tmp_path / sub, **kw)
+    doc = yaml.safe_load(p.read_text())
+    doc["name"] = name
+    p.unlink()
+    out = tmp_path / sub / f"{name}.yaml"
+    out.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return out
+
+
+def _tree(d: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.slow
+def test_several_specs_in_one_run_write_what_each_run_alone_writes(tmp_path):
+    # car_a holds at once (20 deg at the wheel); car_b needs the threshold co-design.
+    gentle = {"limits": {"max_steering_wheel_angle_deg": 20.0}}
+    a = _named(tmp_path, "one", "car_a", extra=gentle)
+    b = _named(tmp_path, "two", "car_b", extra={"vehicle": {"mass_kg": 1400}})
+    alone = _named(tmp_path, "alone", "car_a", extra=gentle)
+    r1 = run("harden", alone, "--rounds", "8", "--threshold-step", "1.0")
+    assert r1.exit_code == 0, r1.output
+    r = run("harden", a, b, "--rounds", "8", "--threshold-step", "1.0")
+    assert r.exit_code == 0, r.output
+    assert "harden: car_a: round 1:" in r.output and "harden: car_b: round 1:" in r.output
+    assert _tree(tmp_path / "one") == _tree(tmp_path / "alone")
+    hb = tmp_path / "two" / "car_b_hardened.yaml"
+    assert load_spec(hb).spec.verification is not None and list((tmp_path / "two").glob("car_b_hardened.corpus-*"))
+
+
+@pytest.mark.slow
+def test_one_spec_that_cannot_be_hardened_writes_nothing_for_any(tmp_path):
+    # car_a holds at once (20 deg at the wheel); car_b's |a_y| law breaks at any gain.
+    a = _named(tmp_path, "one", "car_a", extra={"limits": {"max_steering_wheel_angle_deg": 20.0}})
+    b = _named(tmp_path, "two", "car_b")
+    r = run("harden", a, b, "--rounds", "1")
+    assert r.exit_code == 3, r.output
+    assert "small" not in r.output and "car_b" in r.output
+    assert not list(tmp_path.rglob("*hardened*"))
+
+
+def test_several_specs_refuse_one_name_and_an_output_over_a_given_spec(tmp_path):
+    a = _named(tmp_path, "one", "car_a")
+    b = _named(tmp_path, "one", "car_a_hardened")
+    r = run("harden", a, b, "--name", "x")
+    assert r.exit_code == 2 and "--name" in r.output, r.output
+    r = run("harden", a, b)
+    assert r.exit_code == 2 and "car_a_hardened.yaml" in r.output and "one at a time" in r.output, r.output
+    assert {p.name for p in (tmp_path / "one").iterdir()} == {"car_a.yaml", "car_a_hardened.yaml"}
+
+
 @pytest.mark.parametrize("name", ["int", "x" * 60])
 def test_harden_refuses_a_bad_name(tmp_path, name):
     spec = small_spec(tmp_path)
