@@ -262,6 +262,10 @@ design:
 #     knots: 30                     # genome: knots over horizon_s
 #     families: [bang_bang, resonant, threshold_riding, linear_optimum]
 #     seed: 0                       # mixed with the spec's hash into each case's seed
+#   polish:                         # local CMA-ES on the exact loop around each case's best input
+#     population: 16                # samples per generation
+#     generations: 30               # 0 = no polish
+#     sigma: 0.005                  # initial step (the knots in units of the angle limit)
 #   ipopt:
 #     max_iter: 200                 # per solve
 #     tol: 1.0e-6
