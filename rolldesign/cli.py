@@ -659,7 +659,8 @@ def harden(
         outputs = [p.parent.resolve() / f"{n}.yaml" for p, n in zip(specs, new_names)]
         inputs = {p.resolve() for p in specs}
         for p, out in zip(specs, outputs):
-            if out in inputs:
+            # (Over itself is fine: a hardened spec hardened again under its own name.)
+            if out in inputs and out != p.resolve():
                 raise SpecError(f"harden: the hardened spec of {p} would be written over the spec {out.name} given "
                                 "beside it; harden them one at a time")
 
