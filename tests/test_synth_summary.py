@@ -293,9 +293,11 @@ def test_verify_progress_bar_is_on_stderr(monkeypatch):
 
 
 def test_verify_work_estimate_counts_the_settings():
-    """What verify will compute, from the settings alone: the global search's samples plus the
-    re-simulations per gain case over the evaluation horizon, and IPOPT solves x intervals x the
-    typical iterations (three widths for a thresholded law, one for the uncontrolled car)."""
+    """What verify will compute, from the settings alone: the global search's samples, the
+    re-simulations and the exact polish per thresholded gain case over the evaluation horizon
+    (the uncontrolled car, a linear loop: its structured families only), and IPOPT solves x
+    intervals x the typical iterations (three widths for a thresholded law, none for the
+    uncontrolled car under `refine: best`: its linear program is its worst input)."""
     from rolldesign.analysis import verify as V
 
     from .helpers import design_for
@@ -306,6 +308,7 @@ def test_verify_work_estimate_counts_the_settings():
     w = V.work_estimate(d)
     n_eval = round(5.0 / d.spec.design.time_step_s)
     assert w.cases == 4  # 2 points x 1 speed x (proportional, none)
-    assert w.scenario_steps == 4 * n_eval * (2 * 8 * 5 + V._EXACT_PER_CASE)
-    assert w.interval_iterations == (2 * 3 + 2 * 1) * 100 * V._ITERATIONS_PER_SOLVE
-    assert not w.compiled  # 800 interval-solves: below the compile threshold
+    polish = d.spec.verify.polish.population * d.spec.verify.polish.generations
+    assert w.scenario_steps == 2 * n_eval * (2 * 8 * 5 + V._EXACT_PER_CASE + polish) + 2 * n_eval * V._EXACT_PER_CASE
+    assert w.interval_iterations == (2 * 3) * 100 * V._ITERATIONS_PER_SOLVE
+    assert not w.compiled  # 600 interval-solves: below the compile threshold
