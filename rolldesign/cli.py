@@ -455,16 +455,35 @@ def _summary_warnings(s, source: str) -> list[str]:
     return lines
 
 
+def _workers_option(help_text: str):
+    """``--workers N``: a local dask cluster of N processes (rolldesign.analysis.fleet)."""
+    return typer.Option(None, "--workers", min=1, max=1024, help=help_text)
+
+
+def _scheduler_option(help_text: str):
+    """``--scheduler ADDRESS``: the workers of an existing dask scheduler."""
+    return typer.Option(None, "--scheduler", metavar="ADDRESS", help=help_text)
+
+
+# verify's and harden's: the unit of work is a case.
+_CASES_ON_WORKERS = ("Run the cases (spec, grid point, speed, controller) on a local dask cluster of N processes "
+                     "(default: in this process). Same results.",
+                     "Run the cases on the workers of an existing dask scheduler (tcp://host:8786). Same results.")
+
+
+def _one_place(command: str, workers: int | None, scheduler: str | None) -> None:
+    if workers is not None and scheduler is not None:
+        raise SpecError(f"{command}: give --workers N or --scheduler ADDRESS, not both")
+
+
 @app.command(context_settings=CONTEXT)
 def synth(
     specs: Optional[List[Path]] = typer.Argument(None, readable=False, help="Spec files (default: every specs/*.yaml)."),
     out: Path = typer.Option(Path("generated"), "--out", "-o", readable=False, help="Output directory."),
-    workers: Optional[int] = typer.Option(
-        None, "--workers", min=1, max=1024, help="Design the specs on a local dask cluster of N processes, one spec "
-                                                 "per task (default: in this process). Same files."),
-    scheduler: Optional[str] = typer.Option(
-        None, "--scheduler", metavar="ADDRESS", help="Design the specs on the workers of an existing dask scheduler "
-                                                     "(tcp://host:8786). Same files."),
+    workers: Optional[int] = _workers_option("Design the specs on a local dask cluster of N processes, one spec "
+                                             "per task (default: in this process). Same files."),
+    scheduler: Optional[str] = _scheduler_option("Design the specs on the workers of an existing dask scheduler "
+                                                 "(tcp://host:8786). Same files."),
 ) -> None:
     """Design the controllers and write N/N.h, N/N.c, N/N.json and N/N.a2l under --out for each spec N.
 
@@ -487,8 +506,7 @@ def synth(
         from rolldesign.artifacts import read_existing, write_artifacts
         from rolldesign.emit.golden import unit_within_noise
 
-        if workers is not None and scheduler is not None:
-            raise SpecError("synth: give --workers N or --scheduler ADDRESS, not both")
+        _one_place("synth", workers, scheduler)
         where = None
         if workers is not None or scheduler is not None:
             from rolldesign.analysis.fleet import Where
@@ -612,12 +630,8 @@ def harden(
     margin: Optional[float] = typer.Option(
         None, "--margin", min=0.0, max=0.2,
         help="design.ltr_margin of the hardened spec: hold the corpus at ltr_limit x (1 - margin)."),
-    workers: Optional[int] = typer.Option(
-        None, "--workers", min=1, max=1024, help="Run the cases (spec, grid point, speed, controller) on a local dask "
-                                                 "cluster of N processes (default: in this process). Same results."),
-    scheduler: Optional[str] = typer.Option(
-        None, "--scheduler", metavar="ADDRESS", help="Run the cases on the workers of an existing dask scheduler "
-                                                     "(tcp://host:8786). Same results."),
+    workers: Optional[int] = _workers_option(_CASES_ON_WORKERS[0]),
+    scheduler: Optional[str] = _scheduler_option(_CASES_ON_WORKERS[1]),
 ) -> None:
     """Design, verify, add every breaking input to the design set, bisect again, until verify finds
     no input above the LTR limit (exit 0) or --rounds pass (exit 3).
@@ -641,8 +655,7 @@ def harden(
     def body():
         from rolldesign.design.harden import harden as run_harden
 
-        if workers is not None and scheduler is not None:
-            raise SpecError("harden: give --workers N or --scheduler ADDRESS, not both")
+        _one_place("harden", workers, scheduler)
         if name is not None and len(specs) > 1:
             raise SpecError(f"harden: --name names one hardened spec, and {len(specs)} specs are given; "
                             "harden them one at a time to name each, or leave the default NAME_hardened")
@@ -1236,12 +1249,8 @@ def verify(
     save_worst: Optional[Path] = typer.Option(
         None, "--save-worst", readable=False, help="Also write every worst input above the LTR limit to this directory, one "
                                    "N_p<index>_v<speed>_<controller>.csv each (the `recorded` maneuver's format)."),
-    workers: Optional[int] = typer.Option(
-        None, "--workers", min=1, max=1024, help="Run the cases (spec, grid point, speed, controller) on a local dask "
-                                                 "cluster of N processes (default: in this process). Same results."),
-    scheduler: Optional[str] = typer.Option(
-        None, "--scheduler", metavar="ADDRESS", help="Run the cases on the workers of an existing dask scheduler "
-                                                     "(tcp://host:8786). Same results."),
+    workers: Optional[int] = _workers_option(_CASES_ON_WORKERS[0]),
+    scheduler: Optional[str] = _scheduler_option(_CASES_ON_WORKERS[1]),
 ) -> None:
     """Search the steering input within the angle and rate limits that maximises peak |LTR_d|
     against the designed controllers, at every grid point and design speed (a global search on the
@@ -1265,8 +1274,7 @@ def verify(
         from rolldesign.artifacts import write_artifacts
         from rolldesign.analysis.verify import CONTROLLED, summary_table, verify_files, worst_input_files
 
-        if workers is not None and scheduler is not None:
-            raise SpecError("verify: give --workers N or --scheduler ADDRESS, not both")
+        _one_place("verify", workers, scheduler)
         loaded = _load_all(list(specs))
         if workers is None and scheduler is None:
             done = [(r, verify_files(r)) for r in (_verify_located(_design_located(ls), ls) for ls in loaded)]
